@@ -264,24 +264,7 @@ pub fn write_mesh_files(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn tetra() -> TriangleMesh {
-        TriangleMesh {
-            positions: vec![
-                [0.0, 0.0, 0.0],
-                [1.0, 0.0, 0.0],
-                [0.0, 1.0, 0.0],
-                [0.0, 0.0, 1.0],
-            ],
-            colors: vec![
-                [1.0, 0.0, 0.0],
-                [0.0, 1.0, 0.0],
-                [0.0, 0.0, 1.0],
-                [0.2, 0.4, 0.6],
-            ],
-            triangles: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
-        }
-    }
+    use crate::ply_mesh::tests::tetra;
 
     #[test]
     fn glb_reads_back_with_the_gltf_crate() {

@@ -297,10 +297,11 @@ pub fn unit_to_u8(v: f32) -> u8 {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn tetra() -> TriangleMesh {
+    /// A coloured tetrahedron, the mesh fixture of this crate's export tests.
+    pub(crate) fn tetra() -> TriangleMesh {
         TriangleMesh {
             positions: vec![
                 [0.0, 0.0, 0.0],

@@ -17,6 +17,41 @@ use super::bin::TileGrid;
 use super::project::{Projected, ProjectedGrad};
 use super::{ALPHA_MAX, ALPHA_MIN, T_MIN, TILE};
 
+/// Defines `$name` with `$imp`'s signature: it runs `$imp` compiled with
+/// AVX-512 or AVX2 enabled when the CPU has them (checked at run time; the
+/// check is a cached load), else the baseline build of it.
+macro_rules! simd_dispatch {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $imp:ident) => {
+        $(#[$meta])*
+        #[allow(clippy::too_many_arguments)]
+        $vis fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,bmi2")]
+                #[allow(clippy::too_many_arguments)]
+                unsafe fn avx512($($arg: $ty),*) {
+                    $imp($($arg),*)
+                }
+                #[target_feature(enable = "avx2")]
+                #[allow(clippy::too_many_arguments)]
+                unsafe fn avx2($($arg: $ty),*) {
+                    $imp($($arg),*)
+                }
+                use std::arch::is_x86_feature_detected as has;
+                if has!("avx512f") && has!("avx512vl") && has!("avx512dq") && has!("bmi2") {
+                    // SAFETY: the CPU has every feature `avx512` enables.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if has!("avx2") {
+                    // SAFETY: as above, for `avx2`.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $imp($($arg),*)
+        }
+    };
+}
+
 /// Final per-pixel state of the forward pass (what outputs and backward need).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 #[repr(C)]
@@ -169,64 +204,20 @@ struct FwdState {
 
 type Row = [f32; L];
 
-/// Forward compositing of tile `t`. `list` holds indices into `sorted`,
-/// front to back; `pixels` (tile-major, [`TILE_PIXELS`] long) receives the
-/// final state; `stats[k]` receives entry `k`'s statistics.
-#[allow(clippy::too_many_arguments)]
-pub fn forward_tile(
-    grid: &TileGrid,
-    t: usize,
-    list: &[u32],
-    sorted: &[Projected],
-    rp: &RayParams,
-    median: bool,
-    pixels: &mut [PixelOut],
-    stats: &mut [EntryStats],
-) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports the features the function enables.
-            return unsafe { forward_avx512(grid, t, list, sorted, rp, median, pixels, stats) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: as above.
-            return unsafe { forward_avx2(grid, t, list, sorted, rp, median, pixels, stats) };
-        }
-    }
-    forward_impl(grid, t, list, sorted, rp, median, pixels, stats)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,bmi2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn forward_avx512(
-    grid: &TileGrid,
-    t: usize,
-    list: &[u32],
-    sorted: &[Projected],
-    rp: &RayParams,
-    median: bool,
-    pixels: &mut [PixelOut],
-    stats: &mut [EntryStats],
-) {
-    forward_impl(grid, t, list, sorted, rp, median, pixels, stats)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn forward_avx2(
-    grid: &TileGrid,
-    t: usize,
-    list: &[u32],
-    sorted: &[Projected],
-    rp: &RayParams,
-    median: bool,
-    pixels: &mut [PixelOut],
-    stats: &mut [EntryStats],
-) {
-    forward_impl(grid, t, list, sorted, rp, median, pixels, stats)
+simd_dispatch! {
+    /// Forward compositing of tile `t`. `list` holds indices into `sorted`,
+    /// front to back; `pixels` (tile-major, [`TILE_PIXELS`] long) receives the
+    /// final state; `stats[k]` receives entry `k`'s statistics.
+    pub fn forward_tile(
+        grid: &TileGrid,
+        t: usize,
+        list: &[u32],
+        sorted: &[Projected],
+        rp: &RayParams,
+        median: bool,
+        pixels: &mut [PixelOut],
+        stats: &mut [EntryStats],
+    ) => forward_impl
 }
 
 #[inline(always)]
@@ -358,63 +349,19 @@ struct BwdState {
     g_normal: [[Row; L]; 3],
 }
 
-/// Backward compositing of tile `t`: writes entry `k`'s gradient into
-/// `grads[k]` (entries no pixel reached get zero).
-#[allow(clippy::too_many_arguments)]
-pub fn backward_tile(
-    grid: &TileGrid,
-    t: usize,
-    list: &[u32],
-    sorted: &[Projected],
-    rp: &RayParams,
-    pixels: &[PixelOut],
-    pgrads: &[PixelGrad],
-    grads: &mut [ProjectedGrad],
-) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports the features the function enables.
-            return unsafe { backward_avx512(grid, t, list, sorted, rp, pixels, pgrads, grads) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: as above.
-            return unsafe { backward_avx2(grid, t, list, sorted, rp, pixels, pgrads, grads) };
-        }
-    }
-    backward_impl(grid, t, list, sorted, rp, pixels, pgrads, grads)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,bmi2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn backward_avx512(
-    grid: &TileGrid,
-    t: usize,
-    list: &[u32],
-    sorted: &[Projected],
-    rp: &RayParams,
-    pixels: &[PixelOut],
-    pgrads: &[PixelGrad],
-    grads: &mut [ProjectedGrad],
-) {
-    backward_impl(grid, t, list, sorted, rp, pixels, pgrads, grads)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn backward_avx2(
-    grid: &TileGrid,
-    t: usize,
-    list: &[u32],
-    sorted: &[Projected],
-    rp: &RayParams,
-    pixels: &[PixelOut],
-    pgrads: &[PixelGrad],
-    grads: &mut [ProjectedGrad],
-) {
-    backward_impl(grid, t, list, sorted, rp, pixels, pgrads, grads)
+simd_dispatch! {
+    /// Backward compositing of tile `t`: writes entry `k`'s gradient into
+    /// `grads[k]` (entries no pixel reached get zero).
+    pub fn backward_tile(
+        grid: &TileGrid,
+        t: usize,
+        list: &[u32],
+        sorted: &[Projected],
+        rp: &RayParams,
+        pixels: &[PixelOut],
+        pgrads: &[PixelGrad],
+        grads: &mut [ProjectedGrad],
+    ) => backward_impl
 }
 
 /// Lane-wise accumulators of one Gaussian's gradient over a tile.

@@ -101,29 +101,13 @@ pub fn project_one(
     if !(sigma_max > 0.0) {
         return None;
     }
-    let q = &g.quats[4 * i..4 * i + 4];
-    let qn = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    if !(qn > 0.0) {
+    let f = Footprint::new(g, i, cam, p)?;
+    let (sa, sc) = (f.sa, f.sc);
+    if !(f.det > 0.0) {
         return None;
     }
-    let r = rotation(q[0] / qn, q[1] / qn, q[2] / qn, q[3] / qn);
-    let ls = &g.log_scales[3 * i..3 * i + 3];
-    let s = Vec3::new(ls[0].exp(), ls[1].exp(), ls[2].exp());
-    // Camera-space factor M = W R S, so Σ_cam = M Mᵀ.
-    let wr = cam.rot * r;
-    let m = Mat3::from_cols(wr.x_axis * s.x, wr.y_axis * s.y, wr.z_axis * s.z);
-    let (j0, j1, _, _) = jacobian(cam, p);
-    // T2 = J M (rows), Σ2d = T2 T2ᵀ + dilation.
-    let t0 = m.transpose() * j0;
-    let t1 = m.transpose() * j1;
-    let sa = t0.dot(t0) + DILATION;
-    let sb = t0.dot(t1);
-    let sc = t1.dot(t1) + DILATION;
-    let det = sa * sc - sb * sb;
-    if !(det > 0.0) {
-        return None;
-    }
-    let conic = [sc / det, -sb / det, sa / det];
+    let conic = [f.sc / f.det, -f.sb / f.det, f.sa / f.det];
+    let (ls, wr) = (f.log_scales, f.wr);
     let mean2d = [cam.fx * p.x / p.z + cam.cx, cam.fy * p.y / p.z + cam.cy];
     // |dx| ≤ sqrt(2 σ_max Σxx) holds wherever σ ≤ σ_max (the marginal bound),
     // so this box keeps every pixel whose α passes the 1/255 test; the small
@@ -219,22 +203,28 @@ pub fn project_one_backward(
     let mean = Vec3::from_slice(&g.means[3 * i..3 * i + 3]);
     let p = cam.rot * mean + cam.trans;
     let opacity = sigmoid(g.opacity_logits[i]);
-    let q = &g.quats[4 * i..4 * i + 4];
-    let qn = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    let qh = [q[0] / qn, q[1] / qn, q[2] / qn, q[3] / qn];
-    let r = rotation(qh[0], qh[1], qh[2], qh[3]);
-    let ls = &g.log_scales[3 * i..3 * i + 3];
-    let s = Vec3::new(ls[0].exp(), ls[1].exp(), ls[2].exp());
-    let wr = cam.rot * r;
-    let m = Mat3::from_cols(wr.x_axis * s.x, wr.y_axis * s.y, wr.z_axis * s.z);
-    let (j0, j1, clamped_x, clamped_y) = jacobian(cam, p);
-    let t0 = m.transpose() * j0;
-    let t1 = m.transpose() * j1;
-    let sa = t0.dot(t0) + DILATION;
-    let sb = t0.dot(t1);
-    let sc = t1.dot(t1) + DILATION;
-    let det = sa * sc - sb * sb;
-    let (qa, qb, qc) = (sc / det, -sb / det, sa / det);
+    let Some(f) = Footprint::new(g, i, cam, p) else {
+        // Culled in the forward pass for a zero quaternion: no pixel saw it.
+        return;
+    };
+    let Footprint {
+        qn,
+        qh,
+        r,
+        s,
+        log_scales: ls,
+        wr,
+        m,
+        j0,
+        j1,
+        clamped_x,
+        clamped_y,
+        t0,
+        t1,
+        det,
+        ..
+    } = f;
+    let (qa, qb, qc) = (f.sc / det, -f.sb / det, f.sa / det);
 
     // Conic → 2D covariance: G_Σ = −Q G_Q Q with G_Q = [[ga, gb/2], [gb/2, gc]].
     let (ga, gb, gc) = (pg.conic[0], 0.5 * pg.conic[1], pg.conic[2]);
@@ -328,6 +318,84 @@ pub fn project_one_backward(
     let gmean = wt * gp + Vec3::from_array(gdir);
     out.mean.copy_from_slice(&gmean.to_array());
     *out.opacity_logit = pg.opacity * opacity * (1.0 - opacity);
+}
+
+/// Gaussian `i`'s covariance factor in the camera frame and its EWA
+/// projection: what the forward pass computes and the backward pass
+/// recomputes, so both read it from one place.
+struct Footprint<'a> {
+    /// Norm of the stored quaternion and the unit quaternion `w x y z`.
+    qn: f32,
+    qh: [f32; 4],
+    /// Local axes in world (`R`), scales (`S`), and the stored log-scales.
+    r: Mat3,
+    s: Vec3,
+    log_scales: &'a [f32],
+    /// `W R` and `M = W R S`, so `Σ_cam = M Mᵀ`.
+    wr: Mat3,
+    m: Mat3,
+    /// Jacobian rows and which tangents were clamped.
+    j0: Vec3,
+    j1: Vec3,
+    clamped_x: bool,
+    clamped_y: bool,
+    /// `T2 = J M` (rows); `Σ2d = T2 T2ᵀ + dilation = [[sa, sb], [sb, sc]]`.
+    t0: Vec3,
+    t1: Vec3,
+    sa: f32,
+    sb: f32,
+    sc: f32,
+    det: f32,
+}
+
+impl<'a> Footprint<'a> {
+    /// `None` for a quaternion of zero (or NaN) norm; `p` is the mean in the
+    /// camera frame.
+    // The negated comparison is deliberate: it also rejects NaN.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    #[inline]
+    fn new(g: &'a Gaussians, i: usize, cam: &CameraF32, p: Vec3) -> Option<Footprint<'a>> {
+        let q = &g.quats[4 * i..4 * i + 4];
+        let qn = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+        if !(qn > 0.0) {
+            return None;
+        }
+        let qh = [q[0] / qn, q[1] / qn, q[2] / qn, q[3] / qn];
+        let r = rotation(qh[0], qh[1], qh[2], qh[3]);
+        let log_scales = &g.log_scales[3 * i..3 * i + 3];
+        let s = Vec3::new(
+            log_scales[0].exp(),
+            log_scales[1].exp(),
+            log_scales[2].exp(),
+        );
+        let wr = cam.rot * r;
+        let m = Mat3::from_cols(wr.x_axis * s.x, wr.y_axis * s.y, wr.z_axis * s.z);
+        let (j0, j1, clamped_x, clamped_y) = jacobian(cam, p);
+        let t0 = m.transpose() * j0;
+        let t1 = m.transpose() * j1;
+        let sa = t0.dot(t0) + DILATION;
+        let sb = t0.dot(t1);
+        let sc = t1.dot(t1) + DILATION;
+        Some(Footprint {
+            qn,
+            qh,
+            r,
+            s,
+            log_scales,
+            wr,
+            m,
+            j0,
+            j1,
+            clamped_x,
+            clamped_y,
+            t0,
+            t1,
+            sa,
+            sb,
+            sc,
+            det: sa * sc - sb * sb,
+        })
+    }
 }
 
 /// Rows of the EWA Jacobian at camera-space `p`, with gsplat's clamp of
