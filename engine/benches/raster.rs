@@ -14,9 +14,10 @@ use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use urbangs_engine::camera::{Camera, Intrinsics, Pose};
-use urbangs_engine::gaussians::{Gaussians, logit, sh_coeffs};
+use urbangs_engine::camera::Camera;
+use urbangs_engine::gaussians::Gaussians;
 use urbangs_engine::image::ImageF32;
+use urbangs_engine::raster::scenes::{bench_camera as camera, door_scene, frustum_scene};
 use urbangs_engine::raster::{CpuRasterizer, OutputGrads, Rasterizer, RenderOptions};
 
 struct Counting;
@@ -40,88 +41,6 @@ unsafe impl GlobalAlloc for Counting {
 
 #[global_allocator]
 static ALLOC: Counting = Counting;
-
-fn camera(width: u32, height: u32, f: f64) -> Camera {
-    Camera {
-        intrinsics: Intrinsics {
-            width,
-            height,
-            fx: f,
-            fy: f,
-            cx: width as f64 / 2.0,
-            cy: height as f64 / 2.0,
-        },
-        pose: Pose::identity(),
-    }
-}
-
-fn push_random(g: &mut Gaussians, rng: &mut ChaCha8Rng, p: [f32; 3], scale: f32, flat: bool) {
-    let k = sh_coeffs(g.sh_degree);
-    let q: [f32; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
-    let s = scale.ln();
-    let mut ls = [0.0f32; 3].map(|_| s + rng.random_range(-0.5..0.5));
-    if flat {
-        ls[2] = s - 3.0;
-    }
-    let sh: Vec<f32> = (0..3 * k)
-        .map(|j| {
-            if j < 3 {
-                rng.random_range(-1.0..1.0)
-            } else {
-                rng.random_range(-0.1..0.1)
-            }
-        })
-        .collect();
-    g.push(p, ls, q, logit(rng.random_range(0.1..0.9)), &sh);
-}
-
-/// `n` Gaussians filling the view frustum between depths 2 and 10, each
-/// half as wide as the mean spacing (a volumetric cloud).
-fn frustum_scene(n: usize, cam: &Camera, seed: u64) -> Gaussians {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let k = &cam.intrinsics;
-    let (near, far) = (2.0f64, 10.0f64);
-    let (tx, ty) = (k.width as f64 / k.fx, k.height as f64 / k.fy);
-    let volume = tx * ty * (far.powi(3) - near.powi(3)) / 3.0;
-    let spacing = (volume / n as f64).cbrt() as f32;
-    let mut g = Gaussians::empty(3);
-    for _ in 0..n {
-        let z = rng.random_range(near..far);
-        let x = (rng.random_range(-0.5..0.5) * tx * z) as f32;
-        let y = (rng.random_range(-0.5..0.5) * ty * z) as f32;
-        push_random(&mut g, &mut rng, [x, y, z as f32], 0.5 * spacing, false);
-    }
-    g
-}
-
-/// A lund_door-like view: the fixture's camera at quarter resolution
-/// (323×483, f = 2435/4) looking at a wall ~6 units away, `n` flat
-/// Gaussians on it sized like the INRIA initialisation (σ ≈ the spacing).
-fn door_scene(n: usize, seed: u64) -> (Gaussians, Camera) {
-    let cam = camera(323, 483, 2435.38 / 4.0);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let k = &cam.intrinsics;
-    let z0 = 6.0f64;
-    let (w, h) = (
-        1.2 * k.width as f64 / k.fx * z0,
-        1.2 * k.height as f64 / k.fy * z0,
-    );
-    let spacing = ((w * h) / n as f64).sqrt() as f32;
-    let mut g = Gaussians::empty(3);
-    for _ in 0..n {
-        let x = rng.random_range(-0.5..0.5) * w;
-        let y = rng.random_range(-0.5..0.5) * h;
-        let z = z0 + 0.3 * x + rng.random_range(-0.2..0.2);
-        push_random(
-            &mut g,
-            &mut rng,
-            [x as f32, y as f32, z as f32],
-            spacing,
-            true,
-        );
-    }
-    (g, cam)
-}
 
 /// CPU time of the whole process (all threads), seconds: wall-clock times
 /// on a shared machine mostly measure the neighbours.

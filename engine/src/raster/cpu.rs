@@ -57,23 +57,8 @@ impl Rasterizer for CpuRasterizer {
         camera: &Camera,
         options: &RenderOptions,
     ) -> Result<(RenderOutputs, CpuContext), RasterError> {
-        gaussians
-            .validate()
-            .map_err(RasterError::InvalidGaussians)?;
-        let sh_degree = options.sh_degree.unwrap_or(gaussians.sh_degree);
-        if sh_degree > gaussians.sh_degree {
-            return Err(RasterError::ShDegree {
-                active: sh_degree,
-                stored: gaussians.sh_degree,
-            });
-        }
+        let sh_degree = super::check_inputs(gaussians, camera, options)?;
         let k = &camera.intrinsics;
-        if k.width == 0 || k.height == 0 || k.width > 65535 || k.height > 65535 {
-            return Err(RasterError::ImageSize {
-                width: k.width,
-                height: k.height,
-            });
-        }
         let cam = CameraF32::new(camera);
         let rays = RayParams {
             fx: cam.fx,
@@ -224,7 +209,8 @@ impl Rasterizer for CpuRasterizer {
     }
 }
 
-fn check_shape(
+/// Checks an upstream gradient image against the render size.
+pub fn check_shape(
     name: &'static str,
     img: Option<&ImageF32>,
     w: usize,

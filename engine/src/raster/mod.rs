@@ -23,6 +23,7 @@ pub mod bin;
 pub mod composite;
 pub mod cpu;
 pub mod project;
+pub mod scenes;
 
 #[cfg(test)]
 mod tests;
@@ -174,6 +175,37 @@ pub enum RasterError {
     },
     #[error("backward called with {got} Gaussians but the forward pass saw {want}")]
     ModelChanged { got: usize, want: usize },
+    /// A GPU engine's device failed or cannot hold the render (the message
+    /// names the buffer or adapter and what to do).
+    #[error("GPU engine: {0}")]
+    Backend(String),
+}
+
+/// Checks a render's inputs as every engine must, returning the active SH
+/// degree.
+pub fn check_inputs(
+    gaussians: &Gaussians,
+    camera: &Camera,
+    options: &RenderOptions,
+) -> Result<u32, RasterError> {
+    gaussians
+        .validate()
+        .map_err(RasterError::InvalidGaussians)?;
+    let sh_degree = options.sh_degree.unwrap_or(gaussians.sh_degree);
+    if sh_degree > gaussians.sh_degree {
+        return Err(RasterError::ShDegree {
+            active: sh_degree,
+            stored: gaussians.sh_degree,
+        });
+    }
+    let k = &camera.intrinsics;
+    if k.width == 0 || k.height == 0 || k.width > 65535 || k.height > 65535 {
+        return Err(RasterError::ImageSize {
+            width: k.width,
+            height: k.height,
+        });
+    }
+    Ok(sh_degree)
 }
 
 /// A differentiable Gaussian rasteriser. The context carries whatever the

@@ -6,83 +6,10 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use super::scenes::{camera, random_scene, tilted_camera};
 use super::*;
-use crate::camera::{Camera, Intrinsics, Pose};
+use crate::camera::Camera;
 use crate::gaussians::{Gaussians, logit};
-
-pub(crate) fn camera(width: u32, height: u32, f: f64) -> Camera {
-    Camera {
-        intrinsics: Intrinsics {
-            width,
-            height,
-            fx: f,
-            fy: f * 1.05,
-            cx: width as f64 * 0.5 + 0.7,
-            cy: height as f64 * 0.5 - 0.4,
-        },
-        pose: Pose::identity(),
-    }
-}
-
-/// A camera looking at the origin from `(0.3, -0.2, -3)`, slightly rotated.
-fn tilted_camera(width: u32, height: u32, f: f64) -> Camera {
-    let r = glam::DMat3::from_euler(glam::EulerRot::XYZ, 0.05, -0.08, 0.03);
-    let c = glam::DVec3::new(0.3, -0.2, -3.0);
-    Camera {
-        pose: Pose::from_rotation_translation(r, -(r * c)),
-        ..camera(width, height, f)
-    }
-}
-
-/// Random quaternion (not unit length on purpose: the renderer normalises).
-fn random_quat(rng: &mut ChaCha8Rng) -> [f32; 4] {
-    let q: [f32; 4] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
-    let n = q.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-3);
-    let s = rng.random_range(0.7..1.4) / n;
-    q.map(|v| v * s)
-}
-
-/// Small random scene around the origin: anisotropic, rotated, mutually
-/// occluding Gaussians; `flat` makes one scale much smaller (for depth and
-/// normals) and includes a near-grazing one.
-fn random_scene(seed: u64, n: usize, flat: bool, degree: u32) -> Gaussians {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut g = Gaussians::empty(degree);
-    let k = crate::gaussians::sh_coeffs(degree);
-    for i in 0..n {
-        let mean = [
-            rng.random_range(-0.6..0.6),
-            rng.random_range(-0.45..0.45),
-            rng.random_range(-0.5..0.5),
-        ];
-        let mut ls = [
-            rng.random_range(-2.6..-1.6f32),
-            rng.random_range(-2.6..-1.6f32),
-            rng.random_range(-2.6..-1.6f32),
-        ];
-        let mut quat = random_quat(&mut rng);
-        if flat {
-            ls[i % 3] = -5.0;
-            if i == 0 {
-                // Plane normal ~80° away from the viewing direction.
-                let a = 0.5 * 80f32.to_radians();
-                quat = [a.cos(), a.sin(), 0.0, 0.0];
-                ls = [-1.8, -1.9, -5.0];
-            }
-        }
-        let op = logit(rng.random_range(0.3..0.9));
-        let mut sh = vec![0.0f32; 3 * k];
-        for (j, v) in sh.iter_mut().enumerate() {
-            *v = if j < 3 {
-                rng.random_range(-1.0..1.5)
-            } else {
-                rng.random_range(-0.3..0.3)
-            };
-        }
-        g.push(mean, ls, quat, op, &sh);
-    }
-    g
-}
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Out {

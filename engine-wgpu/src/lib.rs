@@ -1,0 +1,35 @@
+//! `urbangs-wgpu`: the wgpu (WGSL compute) engine of UrbanGS.
+//!
+//! [`WgpuRasterizer`] implements `urbangs_engine::raster::Rasterizer` with
+//! the CPU engine's conventions kernel for kernel (projection with SH,
+//! depth sort and tile binning through a portable radix sort, tile
+//! ranges, forward and backward compositing, projection backward), so the
+//! CPU engine is its reference. It lives in its own crate so the CPU
+//! engine's build does not pay for wgpu; [`device`] lists and opens
+//! adapters (lavapipe on machines without a GPU).
+
+pub mod device;
+mod kernels;
+pub mod raster;
+pub mod select;
+
+pub use device::{AdapterSummary, GpuDevice, list_adapters, test_device};
+pub use raster::{WgpuContext, WgpuRasterizer};
+pub use select::{AnyContext, AnyRasterizer, Backend};
+
+/// Device setup failures (render-time failures are
+/// `RasterError::Backend`).
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    #[error(
+        "no wgpu adapter found (on a machine without a GPU install Debian's \
+         mesa-vulkan-drivers for the lavapipe software adapter; `urbangs devices` lists adapters)"
+    )]
+    NoAdapter,
+    #[error(
+        "adapter index {index} does not exist: {count} adapter(s) found (`urbangs devices` lists them)"
+    )]
+    AdapterIndex { index: usize, count: usize },
+    #[error("could not open the device: {0}")]
+    Device(String),
+}
