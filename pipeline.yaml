@@ -81,6 +81,8 @@ stages:
     run: metrics
     inputs: {model: merge, mesh: mesh, scene: import}
 
+  # The page of the run: the run record comes from the runner; `urbangs
+  # report --workspace DIR` regenerates it.
   report:
     run: report
-    inputs: {metrics: metrics, plan: partition, mesh: mesh}
+    inputs: {metrics: metrics, plan: partition, mesh: mesh, scene: import, model: merge, coarse: coarse, sagp: sagp, blocks: refine}

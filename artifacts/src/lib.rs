@@ -24,4 +24,5 @@ pub mod prior_maps;
 pub mod priors;
 pub mod protocol;
 pub mod report;
+pub mod run_record;
 pub mod scene;

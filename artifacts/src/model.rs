@@ -76,18 +76,25 @@ pub fn write_model(dir: &Path, g: &Gaussians, info: serde_json::Value) -> Result
     std::fs::write(&path, text).map_err(|source| ModelError::Io { path, source })
 }
 
-/// Reads a published model artifact (kind and schema checked).
-pub fn read_model(dir: &Path) -> Result<(Gaussians, ModelInfo), ModelError> {
+/// Reads only `model.json` of a published model artifact (kind and schema
+/// checked): the Gaussian count without loading the Gaussians.
+pub fn read_model_info(dir: &Path) -> Result<ModelInfo, ModelError> {
     Manifest::read_expecting(dir, KIND, SCHEMA_VERSION)?;
     let path = dir.join(INFO_FILE);
     let text = std::fs::read_to_string(&path).map_err(|source| ModelError::Io {
         path: path.clone(),
         source,
     })?;
-    let info: ModelInfo = serde_json::from_str(&text).map_err(|e| ModelError::Invalid {
-        path: path.clone(),
+    serde_json::from_str(&text).map_err(|e| ModelError::Invalid {
+        path,
         message: e.to_string(),
-    })?;
+    })
+}
+
+/// Reads a published model artifact (kind and schema checked).
+pub fn read_model(dir: &Path) -> Result<(Gaussians, ModelInfo), ModelError> {
+    let info = read_model_info(dir)?;
+    let path = dir.join(INFO_FILE);
     let g = read_gaussians(&dir.join(GAUSSIANS_FILE))?;
     if g.len() != info.gaussians || g.sh_degree != info.sh_degree {
         return Err(ModelError::Invalid {

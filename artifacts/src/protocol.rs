@@ -58,6 +58,11 @@ pub struct StageSpec {
     /// GPU slot assigned by the executor.
     #[serde(default)]
     pub device: Option<usize>,
+    /// The record of the run this job belongs to (`<ws>/runs/<run>.json`),
+    /// for stages that report on the run (the report). Not part of the
+    /// cache key: it says how the inputs were made, not what they are.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub run_record: Option<PathBuf>,
 }
 
 impl StageSpec {

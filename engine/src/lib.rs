@@ -26,3 +26,4 @@ pub mod sh;
 pub mod synth;
 pub mod train;
 pub mod undistort;
+pub mod viz;

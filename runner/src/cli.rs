@@ -1,5 +1,7 @@
-//! The command line: runner subcommands (`run`, `status`, `dag`, `gc`) and
-//! git-style dispatch of anything else to `urbangs-<stage>`.
+//! The command line: runner subcommands (`run`, `status`, `dag`, `gc`,
+//! `report`) and git-style dispatch of anything else to `urbangs-<stage>`.
+//! `urbangs report` with the stage harness's own flags (`--out`, `--spec`,
+//! `--describe`) runs `urbangs-report` by hand like any other stage.
 //!
 //! Exit codes: 0 success; 1 a stage failed; 2 bad command line or
 //! pipeline (YAML, references, cycles, params); 3 the workspace is locked
@@ -16,14 +18,17 @@ use crate::gc;
 use crate::pipeline::{Override, Pipeline};
 use crate::plan::Model;
 use crate::progress::Progress;
-use crate::record::RunStatus;
+use crate::record::{RunRecord, RunStatus};
 use crate::run::{self, RunOptions};
 use crate::signals;
 use crate::stageinfo::{self, StageInfos};
 use crate::status;
 use crate::workspace::Workspace;
 
-const SUBCOMMANDS: &[&str] = &["run", "status", "dag", "gc", "help"];
+const SUBCOMMANDS: &[&str] = &["run", "status", "dag", "gc", "report", "help"];
+/// Flags that only a stage executable takes: `urbangs report --out DIR`
+/// is the report stage run by hand, not the runner's `report`.
+const STAGE_FLAGS: &[&str] = &["--out", "--spec", "--describe"];
 
 #[derive(Parser)]
 #[command(
@@ -66,6 +71,16 @@ enum Cmd {
         /// Only list what would be removed.
         #[arg(long)]
         dry_run: bool,
+    },
+    /// Regenerate the report of the workspace's latest run: the same
+    /// pipeline and `--set` values, only the report stage reruns (everything
+    /// it shows must be cached).
+    Report {
+        #[arg(long, env = "URBANGS_WORKSPACE", default_value = ".urbangs")]
+        workspace: PathBuf,
+        /// Further overrides, e.g. `--set report.views=test`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
     },
 }
 
@@ -131,9 +146,14 @@ pub fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().collect();
     if let Some(first) = args.get(1)
         && !first.starts_with('-')
-        && !SUBCOMMANDS.contains(&first.as_str())
     {
-        return dispatch(first, &args[2..]);
+        let by_hand = first == "report"
+            && args[2..]
+                .iter()
+                .any(|a| STAGE_FLAGS.contains(&a.split('=').next().unwrap_or("")));
+        if by_hand || !SUBCOMMANDS.contains(&first.as_str()) {
+            return dispatch(first, &args[2..]);
+        }
     }
     let cli = match Cli::try_parse() {
         Ok(c) => c,
@@ -227,7 +247,134 @@ fn execute(cli: Cli, argv: &[String]) -> Result<ExitCode, Fail> {
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Run(a) => run_cmd(a, argv),
+        Cmd::Report { workspace, set } => report_cmd(&workspace, set),
     }
+}
+
+/// `urbangs report`: replays the latest run's command line with
+/// `--until <report> --force <report>`, after checking that nothing but
+/// the report would run. The new run record holds the equivalent `urbangs
+/// run` command line, so `urbangs report` can be repeated.
+fn report_cmd(workspace: &Path, extra_set: Vec<String>) -> Result<ExitCode, Fail> {
+    let ws = Workspace::new(workspace);
+    let Some(latest) = RunRecord::latest(&ws.runs()) else {
+        return Err(Fail(
+            2,
+            anyhow::anyhow!(
+                "no run record in {}: run `urbangs run --workspace {}` first",
+                ws.runs().display(),
+                workspace.display()
+            ),
+        ));
+    };
+    let replay = match Cli::try_parse_from(&latest.args) {
+        Ok(Cli { cmd: Cmd::Run(a) }) => a,
+        _ => {
+            return Err(Fail(
+                2,
+                anyhow::anyhow!(
+                    "the latest run record ({}) does not hold an `urbangs run` command line: {:?}",
+                    latest.run_id,
+                    latest.args
+                ),
+            ));
+        }
+    };
+    let pipeline = if latest.pipeline.is_file() {
+        latest.pipeline.clone()
+    } else {
+        replay.common.pipeline.clone()
+    };
+    if !pipeline.is_file() {
+        return Err(Fail(
+            2,
+            anyhow::anyhow!(
+                "the pipeline of run {} ({}) is not there any more (run it from the directory it ran in)",
+                latest.run_id,
+                latest.pipeline.display()
+            ),
+        ));
+    }
+    let pipeline = std::fs::canonicalize(&pipeline).unwrap_or(pipeline);
+    let mut set = replay.common.set.clone();
+    set.extend(extra_set);
+    let common = Common {
+        pipeline: pipeline.clone(),
+        workspace: ws.root.clone(),
+        set: set.clone(),
+        until: None,
+    };
+    let p = load(&common)?;
+    let Some(report) = p.stages.iter().find(|s| s.def.run == "report") else {
+        return Err(Fail(
+            2,
+            anyhow::anyhow!("{} has no stage that runs `report`", pipeline.display()),
+        ));
+    };
+    let id = report.id.clone();
+    let ri = p.stage_index(&id).map_err(|e| Fail(2, e))?;
+    let model = config(Model::prepare(&p, &ws, &mut StageInfos::default()))?;
+    let stale: Vec<String> = status::status_rows(&model, &p.needed(Some(ri)))
+        .into_iter()
+        .filter(|r| r.stage != id && !matches!(r.state, "cached" | "skipped"))
+        .map(|r| match r.item {
+            Some(i) => format!("{}[{i}] ({})", r.stage, r.state),
+            None => format!("{} ({})", r.stage, r.state),
+        })
+        .collect();
+    if !stale.is_empty() {
+        return Err(Fail(
+            1,
+            anyhow::anyhow!(
+                "`urbangs report` only reruns the report, but these stages are not cached: {}; \
+                 run `urbangs run {} --workspace {}` first",
+                stale.join(", "),
+                pipeline.display(),
+                ws.root.display()
+            ),
+        ));
+    }
+    let mut argv: Vec<String> = vec![
+        latest
+            .args
+            .first()
+            .cloned()
+            .unwrap_or_else(|| "urbangs".into()),
+        "run".into(),
+        pipeline.display().to_string(),
+        "--workspace".into(),
+        ws.root.display().to_string(),
+    ];
+    for s in &set {
+        argv.push("--set".into());
+        argv.push(s.clone());
+    }
+    argv.extend(["--until".into(), id.clone()]);
+    let code = run_cmd(
+        RunArgs {
+            common: Common {
+                until: Some(id.clone()),
+                ..common
+            },
+            from: None,
+            force: vec![id.clone()],
+            dry_run: false,
+            jobs: replay.jobs,
+            gpus: replay.gpus,
+            executor: ExecutorKind::Local,
+        },
+        &argv,
+    )?;
+    if let Some(rec) = RunRecord::latest(&ws.runs())
+        && let Some(dir) = rec
+            .jobs
+            .iter()
+            .find(|j| j.stage == id)
+            .and_then(|j| j.artifact.as_ref())
+    {
+        println!("report: {}", dir.join("report.html").display());
+    }
+    Ok(code)
 }
 
 fn run_cmd(a: RunArgs, argv: &[String]) -> Result<ExitCode, Fail> {

@@ -73,7 +73,8 @@ pub fn run(
         .with_context(|| format!("cannot create {}", log_dir.display()))?;
     let mut record = RunRecord {
         run_id: run_id.clone(),
-        pipeline: p.path.clone(),
+        // Absolute, so `urbangs report` can replay the run from anywhere.
+        pipeline: std::fs::canonicalize(&p.path).unwrap_or_else(|_| p.path.clone()),
         workspace: ws.root.clone(),
         args: opts.args.clone(),
         started_unix: workspace::unix_now(),
@@ -375,6 +376,7 @@ fn make_launch(model: &Model, job: &JobPlan, id: usize, run_id: &str, log_dir: &
         cache_key: Some(job.key.clone()),
         threads: None,
         device: None,
+        run_record: Some(RunRecord::path(&model.ws.runs(), run_id)),
     };
     Launch {
         id,

@@ -21,6 +21,8 @@ use serde_json::Value;
 use urbangs_artifacts::manifest::{ArtifactWriter, Producer};
 use urbangs_artifacts::protocol::{EventSink, FanoutItem, InputRef, StageSpec};
 
+pub mod images;
+
 /// A named input a stage consumes.
 #[derive(Clone, Copy, Debug)]
 pub struct InputDecl {
@@ -240,6 +242,7 @@ fn spec_from_flags<S: Stage>(m: &ArgMatches) -> anyhow::Result<(StageSpec, PathB
         cache_key: None,
         threads: None,
         device: None,
+        run_record: None,
     };
     Ok((spec, out))
 }
@@ -415,6 +418,7 @@ mod tests {
             cache_key: Some("k".into()),
             threads: None,
             device: Some(1),
+            run_record: None,
         }
     }
 

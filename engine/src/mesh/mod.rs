@@ -6,6 +6,7 @@
 pub mod fusion;
 pub mod marching_cubes;
 pub mod postprocess;
+pub mod preview;
 pub mod sample;
 pub mod tsdf;
 

@@ -120,6 +120,11 @@ pub struct CurvePoint {
     pub iteration: u64,
     pub gaussians: usize,
     pub terms: LossTerms,
+    /// PSNR (dB) of this iteration's training view, rendered as the loss saw
+    /// it, against its image: the training curve of the report. 0 in
+    /// checkpoints written before it was recorded.
+    #[serde(default)]
+    pub psnr: f64,
 }
 
 /// What one iteration did (for progress events and logs).
@@ -408,10 +413,13 @@ impl Trainer {
 
         self.iteration = it;
         if it.is_multiple_of(cfg.curve_every.max(1)) || it == cfg.iterations {
+            // Shapes were checked by the loss; 1e-12 keeps JSON finite.
+            let mse = crate::metrics::psnr::mse(&out.rgb, &view.image).unwrap_or(1.0);
             self.curve.push(CurvePoint {
                 iteration: it,
                 gaussians: self.model.len(),
                 terms: loss.terms,
+                psnr: crate::metrics::psnr::psnr_from_mse(mse.max(1e-12)),
             });
         }
         Ok(StepReport {

@@ -32,6 +32,7 @@ use urbangs_engine::metrics::icp::IcpOptions;
 use urbangs_engine::metrics::image::view_scores;
 use urbangs_engine::metrics::lpips::AlexLpips;
 use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
+use urbangs_stages::images::parse_rgb;
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
 
 /// Where the LPIPS weights are looked for when `lpips_weights` is not given.
@@ -308,16 +309,6 @@ fn transform(t: &[[f64; 4]; 4], q: &Point) -> Point {
     let row = |r: &[f64; 4]| r[0] * q[0] + r[1] * q[1] + r[2] * q[2] + r[3];
     let w = row(&t[3]);
     [row(&t[0]) / w, row(&t[1]) / w, row(&t[2]) / w]
-}
-
-fn parse_rgb(s: &str) -> anyhow::Result<[f32; 3]> {
-    let v: Vec<f32> = s
-        .split(',')
-        .map(|x| x.trim().parse::<f32>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| anyhow!("background '{s}' is not r,g,b"))?;
-    v.try_into()
-        .map_err(|_| anyhow!("background '{s}' needs three values r,g,b"))
 }
 
 fn parse_crop(v: Option<&[f64]>) -> anyhow::Result<Option<CropVolume>> {

@@ -9,18 +9,17 @@
 //! `--views` takes `test`, `train`, `all` or a comma-separated list of
 //! image names (as in the COLMAP model) or their stems.
 
-use std::path::Path;
 use std::process::ExitCode;
 
 use anyhow::{Context, anyhow, bail};
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use urbangs_artifacts::model::load_any;
 use urbangs_artifacts::npy;
 use urbangs_artifacts::protocol::Event;
-use urbangs_artifacts::scene::{Scene, Split};
-use urbangs_engine::image::ImageF32;
+use urbangs_artifacts::scene::Scene;
 use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
+use urbangs_engine::viz::{depth_preview, normal_preview};
+use urbangs_stages::images::{save_png, select_views};
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
 
 #[derive(clap::Args, Serialize, Deserialize, Clone, Debug)]
@@ -130,112 +129,6 @@ impl Stage for RenderStage {
         }
         Ok(())
     }
-}
-
-/// Indices of the views `spec` names.
-fn select_views(scene: &Scene, spec: &str) -> anyhow::Result<Vec<usize>> {
-    let views = scene.views();
-    let picked = match spec {
-        "test" => scene.split_indices(Split::Test),
-        "train" => scene.split_indices(Split::Train),
-        "all" => (0..views.len()).collect(),
-        names => names
-            .split(',')
-            .map(str::trim)
-            .map(|n| {
-                views
-                    .iter()
-                    .position(|v| v.name == n || v.stem() == n)
-                    .ok_or_else(|| {
-                        anyhow!(
-                            "--views: no view named '{n}' in the scene (views are named like '{}')",
-                            views.first().map_or("", |v| v.name.as_str())
-                        )
-                    })
-            })
-            .collect::<anyhow::Result<_>>()?,
-    };
-    if picked.is_empty() {
-        bail!("--views {spec}: the scene has no such views");
-    }
-    Ok(picked)
-}
-
-fn save_png(img: &ImageF32, path: &Path) -> anyhow::Result<()> {
-    let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
-    let (w, h) = (img.width as u32, img.height as u32);
-    let res = match img.channels {
-        1 => image::GrayImage::from_raw(w, h, img.data.iter().map(|&v| q(v)).collect())
-            .expect("buffer size")
-            .save(path),
-        _ => image::RgbImage::from_raw(w, h, img.data.iter().map(|&v| q(v)).collect())
-            .expect("buffer size")
-            .save(path),
-    };
-    res.with_context(|| format!("writing {}", path.display()))
-}
-
-/// Turbo colour map (Google's polynomial fit) of `x ∈ [0, 1]`.
-fn turbo(x: f32) -> [f32; 3] {
-    let x = x.clamp(0.0, 1.0);
-    let poly = |c: [f32; 6]| c[0] + x * (c[1] + x * (c[2] + x * (c[3] + x * (c[4] + x * c[5]))));
-    [
-        poly([
-            0.135_721_4,
-            4.615_392_6,
-            -42.660_324,
-            132.131_08,
-            -152.942_4,
-            59.286_38,
-        ]),
-        poly([
-            0.091_402_6,
-            2.194_188_4,
-            4.842_966_6,
-            -14.185_033,
-            4.277_298_5,
-            2.829_566,
-        ]),
-        poly([
-            0.106_673_3,
-            12.641_946,
-            -60.582_05,
-            110.362_77,
-            -89.903_11,
-            27.348_25,
-        ]),
-    ]
-}
-
-/// Depth preview: turbo over the 2nd–98th percentile of the covered
-/// pixels (near = red end), black where nothing was rendered.
-fn depth_preview(d: &ImageF32) -> ImageF32 {
-    let mut valid: Vec<f32> = d.data.iter().copied().filter(|v| *v > 0.0).collect();
-    let mut out = ImageF32::zeros(d.width, d.height, 3);
-    if valid.is_empty() {
-        return out;
-    }
-    valid.par_sort_unstable_by(f32::total_cmp);
-    let lo = valid[valid.len() / 50];
-    let hi = valid[valid.len() * 49 / 50].max(lo + 1e-6);
-    for (i, &v) in d.data.iter().enumerate() {
-        if v > 0.0 {
-            let c = turbo(1.0 - (v - lo) / (hi - lo));
-            out.data[3 * i..3 * i + 3].copy_from_slice(&c);
-        }
-    }
-    out
-}
-
-/// Normal preview `(n + 1) / 2`, black where undefined.
-fn normal_preview(n: &ImageF32) -> ImageF32 {
-    let mut out = n.clone();
-    for px in out.data.chunks_exact_mut(3) {
-        if px.iter().any(|v| *v != 0.0) {
-            px.iter_mut().for_each(|v| *v = 0.5 * (*v + 1.0));
-        }
-    }
-    out
 }
 
 fn main() -> ExitCode {
