@@ -79,7 +79,8 @@ stages:
 
   metrics:
     run: metrics
-    inputs: {model: merge, mesh: mesh, scene: import}
+    # plan: the seamlessness check (PSNR along block boundaries vs away).
+    inputs: {model: merge, mesh: mesh, scene: import, plan: partition}
 
   report:
     run: report

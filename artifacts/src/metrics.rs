@@ -8,7 +8,9 @@
 //! with the reason in `notes` (LPIPS without its weights is absent, never
 //! 0). An image identical to its reference has infinite PSNR, which JSON
 //! cannot hold: that view's `psnr` is `null` and the mean skips it, with a
-//! note.
+//! note. With a partition plan, `seams` holds the seamlessness check:
+//! PSNR in a band along the projected block boundaries vs away from them
+//! (`urbangs_engine::partition::seams`).
 
 use std::path::Path;
 
@@ -35,6 +37,41 @@ pub struct StageCost {
     pub peak_rss_bytes: Option<u64>,
 }
 
+/// Band vs away PSNR of one test view that straddles a block boundary.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SeamView {
+    pub name: String,
+    pub band_pixels: u64,
+    pub away_pixels: u64,
+    pub psnr_band: f64,
+    pub psnr_away: f64,
+}
+
+/// The seamlessness check of a merged model over the test views.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Seams {
+    /// Band half-width as a fraction of the image width.
+    pub band_fraction: f64,
+    /// Where the per-pixel surface points come from: `gt` depth maps or the
+    /// model's `rendered` depth.
+    pub depth: String,
+    pub views: Vec<SeamView>,
+    /// Means over `views` (absent when no test view straddles a boundary).
+    pub psnr_band: Option<f64>,
+    pub psnr_away: Option<f64>,
+    /// Test views that see (almost) only one block.
+    pub not_straddling: Vec<String>,
+}
+
+impl Seams {
+    /// Fills the means from `views`.
+    pub fn summarise(mut self) -> Seams {
+        self.psnr_band = mean(self.views.iter().map(|v| Some(v.psnr_band)));
+        self.psnr_away = mean(self.views.iter().map(|v| Some(v.psnr_away)));
+        self
+    }
+}
+
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
     pub psnr: Option<f64>,
@@ -52,6 +89,9 @@ pub struct Metrics {
     pub stages: Vec<StageCost>,
     #[serde(default)]
     pub notes: Vec<String>,
+    /// Seamlessness check; only when the metrics stage was given a plan.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seams: Option<Seams>,
 }
 
 fn mean(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
@@ -88,6 +128,10 @@ impl Metrics {
         let mut md = markdown_summary(&[(label, self)]);
         md.push('\n');
         md.push_str(&markdown_views(self));
+        if let Some(seams) = &self.seams {
+            md.push('\n');
+            md.push_str(&markdown_seams(seams));
+        }
         std::fs::write(dir.join(TABLE_FILE), md)
     }
 
@@ -140,6 +184,39 @@ pub fn markdown_views(m: &Metrics) -> String {
         ));
     }
     s
+}
+
+/// The seamlessness table: band vs away PSNR per straddling view.
+pub fn markdown_seams(s: &Seams) -> String {
+    let mut md = format!(
+        "Seamlessness: PSNR within {:.1} % of the image width of a projected block boundary \
+         (band) vs the rest of the surface (away), {} depth.\n\n\
+         | View | band px | away px | PSNR band ↑ | PSNR away ↑ |\n| --- | ---: | ---: | ---: | ---: |\n",
+        100.0 * s.band_fraction,
+        s.depth
+    );
+    for v in &s.views {
+        md.push_str(&format!(
+            "| {} | {} | {} | {:.2} | {:.2} |\n",
+            v.name.replace('|', "\\|"),
+            v.band_pixels,
+            v.away_pixels,
+            v.psnr_band,
+            v.psnr_away
+        ));
+    }
+    md.push_str(&format!(
+        "| mean | | | {} | {} |\n",
+        cell(s.psnr_band, 2),
+        cell(s.psnr_away, 2)
+    ));
+    if !s.not_straddling.is_empty() {
+        md.push_str(&format!(
+            "\nNot straddling a boundary: {}\n",
+            s.not_straddling.join(", ")
+        ));
+    }
+    md
 }
 
 #[cfg(test)]
@@ -197,5 +274,37 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("| v\\|1 | 25.12 | 0.9000 | 0.2000 |"), "{md}");
+        assert!(!md.contains("Seamlessness"));
+
+        m.seams = Some(
+            Seams {
+                band_fraction: 0.03,
+                depth: "gt".into(),
+                views: vec![
+                    SeamView {
+                        name: "a".into(),
+                        band_pixels: 10,
+                        away_pixels: 90,
+                        psnr_band: 20.0,
+                        psnr_away: 22.0,
+                    },
+                    SeamView {
+                        name: "b".into(),
+                        band_pixels: 5,
+                        away_pixels: 95,
+                        psnr_band: 24.0,
+                        psnr_away: 23.0,
+                    },
+                ],
+                not_straddling: vec!["c".into()],
+                ..Default::default()
+            }
+            .summarise(),
+        );
+        m.write(dir.path(), "synthetic").unwrap();
+        assert_eq!(Metrics::read(dir.path()).unwrap(), m);
+        let md = std::fs::read_to_string(dir.path().join(TABLE_FILE)).unwrap();
+        assert!(md.contains("| mean | | | 22.00 | 22.50 |"), "{md}");
+        assert!(md.contains("Not straddling a boundary: c"), "{md}");
     }
 }

@@ -1,11 +1,15 @@
 //! Partition → refine (fan-out) → merge on the tiny synthetic city, through
 //! the runner: the plan covers every Gaussian once, each block is its own
-//! cached job, and the merged model holds exactly the Gaussians each block
-//! owns.
+//! cached job, the merged model holds exactly the Gaussians each block
+//! owns, and it is seamless: on the test views that straddle a block
+//! boundary, PSNR in a band along the projected boundary is not markedly
+//! worse than away from it (the metrics stage's seamlessness check, run on
+//! the merged model and, as the content baseline, on the coarse model).
 
 mod runner_common;
 
 use runner_common::{Env, jobs};
+use urbangs_artifacts::metrics::Metrics;
 use urbangs_artifacts::model::read_model;
 use urbangs_artifacts::plan::Plan;
 
@@ -30,7 +34,19 @@ stages:
   merge:
     run: merge
     inputs: {blocks: refine, plan: partition, coarse: coarse}
+  metrics:
+    run: metrics
+    inputs: {model: merge, scene: import, plan: partition}
+    params: {save_renders: false}
+  coarse_metrics:
+    run: metrics
+    inputs: {model: coarse, scene: import, plan: partition}
+    params: {save_renders: false}
 "#;
+
+/// How much lower the boundary band's PSNR may be than the rest of the
+/// surface before the merged model counts as having seams.
+const MAX_BAND_DEFICIT_DB: f64 = 1.0;
 
 #[test]
 fn blocks_refine_independently_and_merge_by_ownership() {
@@ -93,6 +109,36 @@ fn blocks_refine_independently_and_merge_by_ownership() {
         .map(|b| b["kept"].as_u64().unwrap())
         .sum();
     assert_eq!(kept as usize, merged.len());
+
+    let seams = |stage: &str| {
+        Metrics::read(&env.artifacts(stage).pop().unwrap())
+            .unwrap()
+            .seams
+            .unwrap_or_else(|| panic!("{stage}: no seamlessness check"))
+    };
+    let (merged_seams, coarse_seams) = (seams("metrics"), seams("coarse_metrics"));
+    eprintln!("merged: {merged_seams:?}\ncoarse: {coarse_seams:?}");
+    assert_eq!(merged_seams.depth, "gt", "the synthetic city has GT depth");
+    assert!(
+        !merged_seams.views.is_empty(),
+        "no test view straddles a block boundary: {merged_seams:?}"
+    );
+    let (band, away) = (
+        merged_seams.psnr_band.unwrap(),
+        merged_seams.psnr_away.unwrap(),
+    );
+    assert!(
+        band >= away - MAX_BAND_DEFICIT_DB,
+        "merged model has a seam: PSNR {band:.2} dB along block boundaries vs {away:.2} dB away"
+    );
+    // Relative to what the content alone does to the band (the coarse model
+    // was never split), merging adds no deficit either.
+    let coarse_gap = coarse_seams.psnr_band.unwrap() - coarse_seams.psnr_away.unwrap();
+    assert!(
+        band - away >= coarse_gap - MAX_BAND_DEFICIT_DB,
+        "merging widened the band deficit: {:.2} dB vs {coarse_gap:.2} dB on the coarse model",
+        band - away
+    );
 
     let again = env.run(&[]);
     assert_eq!(again.code, 0);

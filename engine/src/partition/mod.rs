@@ -15,7 +15,8 @@
 //! * [`visibility`]: the SSIM-with-a-block-removed measurements for `B_vis`;
 //! * [`plan`]: all of the above for one model and set of views;
 //! * [`merge`]: per-block models back into one, by ownership;
-//! * [`picture`]: the top-down picture of blocks, Gaussians and cameras.
+//! * [`picture`]: the top-down picture of blocks, Gaussians and cameras;
+//! * [`seams`]: PSNR along projected block boundaries vs away from them.
 //!
 //! Membership and the geometric criterion work on plain positions; only
 //! the visibility criterion renders (with the CPU rasteriser).
@@ -28,6 +29,7 @@ pub mod layout;
 pub mod merge;
 pub mod picture;
 pub mod plan;
+pub mod seams;
 pub mod visibility;
 
 pub use assign::{BlockMembers, ViewReason, assign_gaussians, assign_views};

@@ -10,6 +10,13 @@
 //! OUT/renders/<stem>.png    render | ground truth, side by side
 //! ```
 //!
+//! With a partition plan wired into `plan`, the same renders also give the
+//! seamlessness check (`urbangs_engine::partition::seams`): PSNR in a band
+//! along the projected block boundaries vs away from them, in
+//! `metrics.json` under `seams`. It lives here rather than in the merge
+//! stage because this stage already renders every test view against its
+//! reference, and the report reads its output.
+//!
 //! Anything that cannot be measured (no LPIPS weights, no GT geometry, no
 //! mesh) is `null` with the reason in `notes`, never a made-up 0.
 
@@ -19,8 +26,10 @@ use std::process::ExitCode;
 use anyhow::{Context, anyhow, bail};
 use serde::{Deserialize, Serialize};
 use urbangs_artifacts::lpips_weights::load_alex_lpips;
-use urbangs_artifacts::metrics::{self, Metrics, ViewMetrics};
+use urbangs_artifacts::metrics::{self, Metrics, SeamView, Seams, ViewMetrics};
 use urbangs_artifacts::model::{GAUSSIANS_FILE, read_model};
+use urbangs_artifacts::npy;
+use urbangs_artifacts::plan::Plan;
 use urbangs_artifacts::ply_mesh::{read_ply_mesh, read_ply_points};
 use urbangs_artifacts::protocol::Event;
 use urbangs_artifacts::scene::{Scene, Split};
@@ -31,7 +40,8 @@ use urbangs_engine::metrics::geometry::{
 use urbangs_engine::metrics::icp::IcpOptions;
 use urbangs_engine::metrics::image::view_scores;
 use urbangs_engine::metrics::lpips::AlexLpips;
-use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
+use urbangs_engine::partition::seams::{SeamOptions, pixel_blocks, seam_score};
+use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions, RenderOutputs};
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
 
 /// Where the LPIPS weights are looked for when `lpips_weights` is not given.
@@ -61,6 +71,9 @@ struct MetricsParams {
     /// Write renders/<stem>.png (render | ground truth) for every test view
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     save_renders: bool,
+    /// Seamlessness band half-width as a fraction of the image width (with a plan input)
+    #[arg(long, default_value_t = 0.03)]
+    seam_band: f64,
 }
 
 struct MetricsStage;
@@ -84,6 +97,11 @@ impl Stage for MetricsStage {
             help: "Mesh artifact (mesh.ply) for the geometry scores",
             required: false,
         },
+        InputDecl {
+            name: "plan",
+            help: "Partition artifact: adds the seamlessness check (PSNR along block boundaries vs away)",
+            required: false,
+        },
     ];
     const OUTPUT_KIND: &'static str = metrics::KIND;
     const OUTPUT_SCHEMA: u32 = metrics::SCHEMA_VERSION;
@@ -104,6 +122,22 @@ impl Stage for MetricsStage {
                 .info(format!("LPIPS(alex) weights: {}", path.display()));
         }
 
+        let plan = if ctx.has_input("plan") {
+            if p.seam_band.is_nan() || p.seam_band <= 0.0 || p.seam_band >= 0.5 {
+                bail!(
+                    "seam_band {} must be a fraction of the image width in (0, 0.5)",
+                    p.seam_band
+                );
+            }
+            Some(Plan::read(ctx.input("plan")?)?)
+        } else {
+            None
+        };
+        let mut seams = plan.as_ref().map(|_| Seams {
+            band_fraction: p.seam_band,
+            ..Default::default()
+        });
+        let mut depth_sources = std::collections::BTreeSet::new();
         let test = scene.split_indices(Split::Test);
         if test.is_empty() {
             bail!(
@@ -127,15 +161,35 @@ impl Stage for MetricsStage {
         for (done, &v) in test.iter().enumerate() {
             let view = &scene.views()[v];
             let reference = scene.load_image(v)?;
-            let (render, scores) = pool
+            let (outputs, scores) = pool
                 .install(|| -> anyhow::Result<_> {
                     let (r, _) = CpuRasterizer
                         .forward(&gaussians, &view.camera, &opts)
                         .map_err(|e| anyhow!("{e}"))?;
                     let s = view_scores(&r.rgb, &reference, net).map_err(anyhow::Error::msg)?;
-                    Ok((r.rgb, s))
+                    Ok((r, s))
                 })
                 .with_context(|| format!("scoring test view '{}'", view.name))?;
+            if let (Some(plan), Some(seams)) = (&plan, &mut seams) {
+                let (depth, source) = surface_depth(&scene, v, &outputs)?;
+                depth_sources.insert(source);
+                let blocks = pixel_blocks(&plan.layout, &view.camera, &depth);
+                let o = SeamOptions::for_width(outputs.rgb.width, p.seam_band);
+                match seam_score(&outputs.rgb, &reference, &blocks, &o)
+                    .map_err(anyhow::Error::msg)
+                    .with_context(|| format!("seam check of test view '{}'", view.name))?
+                {
+                    Some(s) => seams.views.push(SeamView {
+                        name: view.name.clone(),
+                        band_pixels: s.band_pixels as u64,
+                        away_pixels: s.away_pixels as u64,
+                        psnr_band: s.psnr_band,
+                        psnr_away: s.psnr_away,
+                    }),
+                    None => seams.not_straddling.push(view.name.clone()),
+                }
+            }
+            let render = outputs.rgb;
             if p.save_renders {
                 save_side_by_side(
                     &render,
@@ -175,6 +229,24 @@ impl Stage for MetricsStage {
                 .len(),
         );
         geometry(ctx, &scene, crop, p, &mut m)?;
+        if let Some(mut s) = seams {
+            s.depth = depth_sources.into_iter().collect::<Vec<_>>().join("+");
+            let s = s.summarise();
+            ctx.events.info(format!(
+                "seams: {} of {} test views straddle a block boundary; PSNR band {} vs away {}",
+                s.views.len(),
+                test.len(),
+                show(s.psnr_band),
+                show(s.psnr_away)
+            ));
+            if s.views.is_empty() {
+                m.notes.push(
+                    "seams: no test view straddles a block boundary (band or away region under 1 % of the view)"
+                        .into(),
+                );
+            }
+            m.seams = Some(s);
+        }
         ctx.events.info(format!(
             "{} test views: PSNR {} SSIM {} LPIPS {}; P {} R {} F1 {}",
             m.views.len(),
@@ -193,6 +265,33 @@ impl Stage for MetricsStage {
             .with_context(|| format!("writing the metrics into {}", out.display()))?;
         Ok(())
     }
+}
+
+/// Z-depth of every pixel for placing its surface point in a block: the
+/// scene's GT depth map when it has one at the render's size (independent
+/// of the model being judged), else the rendered depth where the model is
+/// opaque enough (accumulated opacity ≥ 0.5) to have a surface.
+fn surface_depth(
+    scene: &Scene,
+    v: usize,
+    r: &RenderOutputs,
+) -> anyhow::Result<(ImageF32, &'static str)> {
+    let (w, h) = (r.depth.width, r.depth.height);
+    if let Some(rel) = &scene.views()[v].gt_depth {
+        let path = scene.dir.join(rel);
+        let a = npy::read_f32(&path)
+            .with_context(|| format!("reading the GT depth {}", path.display()))?;
+        if a.data.len() == w * h && a.shape.first() == Some(&h) && a.shape.get(1) == Some(&w) {
+            return Ok((ImageF32::from_vec(w, h, 1, a.data), "gt"));
+        }
+    }
+    let mut d = r.depth.clone();
+    for (x, &a) in d.data.iter_mut().zip(&r.alpha.data) {
+        if a < 0.5 {
+            *x = 0.0;
+        }
+    }
+    Ok((d, "rendered"))
 }
 
 fn show(v: Option<f64>) -> String {
