@@ -129,6 +129,10 @@ pub fn main() -> ExitCode {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
     let args: Vec<String> = std::env::args().collect();
+    // Inside a Slurm job: run one stage and record its peak RSS.
+    if args.get(1).map(String::as_str) == Some(crate::executor::SLURM_TASK_CMD) {
+        return crate::executor::slurm_task_main(&args[2..]);
+    }
     if let Some(first) = args.get(1)
         && !first.starts_with('-')
         && !SUBCOMMANDS.contains(&first.as_str())

@@ -23,6 +23,7 @@ use crate::pipeline::{Resources, SlurmOpts};
 
 mod slurm;
 pub use slurm::SlurmExecutor;
+pub use slurm::{TASK_CMD as SLURM_TASK_CMD, task_main as slurm_task_main};
 
 /// A job ready to start.
 pub struct Launch {

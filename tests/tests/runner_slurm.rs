@@ -3,12 +3,14 @@
 //! when the Slurm binaries are missing, unless `URBANGS_REQUIRE_SLURM=1`.
 
 mod runner_common;
+mod slurm_common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use runner_common::{Env, Run, sorted};
+use runner_common::{Env, sorted};
+use slurm_common::Slurm;
 
 const FAN: &str = "
 stages:
@@ -23,84 +25,12 @@ stages:
   m: {run: teststage, inputs: {in: r}}
 ";
 
-/// A private Slurm; stopped (only the daemons it started) on drop.
-struct Slurm {
-    dir: tempfile::TempDir,
-    conf: PathBuf,
-}
-
-fn scripts() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("slurm")
-}
-
-impl Slurm {
-    fn start() -> Option<Slurm> {
-        let have = ["sbatch", "slurmctld", "slurmd", "munged"].iter().all(|b| {
-            Command::new("sh")
-                .args(["-c", &format!("command -v {b}")])
-                .output()
-                .is_ok_and(|o| o.status.success())
-        });
-        if !have {
-            assert!(
-                std::env::var("URBANGS_REQUIRE_SLURM").as_deref() != Ok("1"),
-                "URBANGS_REQUIRE_SLURM=1 but Slurm is not installed (apt-get install -y slurm-wlm munge)"
-            );
-            eprintln!(
-                "SKIPPED runner_slurm: Slurm binaries missing (apt-get install -y slurm-wlm munge)"
-            );
-            return None;
-        }
-        let dir = tempfile::tempdir().unwrap();
-        let out = Command::new(scripts().join("start-slurm.sh"))
-            .arg(dir.path())
-            .output()
-            .unwrap();
-        let conf = dir.path().join("slurm.conf");
-        let s = Slurm { dir, conf };
-        assert!(
-            out.status.success(),
-            "start-slurm.sh failed:\n{}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
-        Some(s)
-    }
-
-    fn run(&self, env: &Env, args: &[&str]) -> Run {
-        let out = self.command(env, args).output().unwrap();
-        env.finish(out)
-    }
-
-    fn command(&self, env: &Env, args: &[&str]) -> Command {
-        let mut c = env.run_command(&[&["--executor", "slurm"], args].concat());
-        c.env("SLURM_CONF", &self.conf)
-            .env("URBANGS_SLURM_POLL_MS", "100");
-        c
-    }
-
-    fn queue_empty(&self) -> bool {
-        let out = Command::new("squeue")
-            .args(["-h", "-o", "%i"])
-            .env("SLURM_CONF", &self.conf)
-            .output()
-            .unwrap();
-        out.status.success() && out.stdout.is_empty()
-    }
-}
-
-impl Drop for Slurm {
-    fn drop(&mut self) {
-        let _ = Command::new(scripts().join("stop-slurm.sh"))
-            .arg(self.dir.path())
-            .status();
-    }
-}
-
 /// One Slurm for all cases: starting it is the slow part.
 #[test]
 fn slurm_executor() {
-    let Some(slurm) = Slurm::start() else { return };
+    let Some(slurm) = Slurm::start("runner_slurm") else {
+        return;
+    };
 
     // Fan-out of 3 as one array; block 1 fails; the rerun resubmits it alone.
     let t = Instant::now();
@@ -117,6 +47,14 @@ fn slurm_executor() {
         "{:?}",
         r.job("r[0]")
     );
+    // Peak RSS comes back from the task (urbangs __slurm-task + wait4).
+    for block in ["r[0]", "r[2]"] {
+        assert!(
+            r.job(block)["peak_rss_kib"].as_u64().is_some_and(|k| k > 0),
+            "no peak RSS for {block}: {:?}",
+            r.job(block)
+        );
+    }
     let logs = env.ws().join("logs");
     let scripts: Vec<String> = walk(&logs)
         .into_iter()

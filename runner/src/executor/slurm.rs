@@ -8,7 +8,10 @@
 //! job script runs the stage exactly as the local executor does (`EXE --spec
 //! SPEC`, output to the job's log) and then writes the exit status to
 //! `<stem>.exit` next to the log. That file is the source of truth for the
-//! exit code; `squeue` only tells us a task has left the queue without
+//! exit code; the stage runs under `urbangs __slurm-task`, which waits for it
+//! with `wait4` like the local executor and writes its peak RSS to
+//! `<stem>.rss` before the exit file appears, so run records get the same
+//! `peak_rss_kib` under both executors; `squeue` only tells us a task has left the queue without
 //! writing it (cancelled, timed out, node lost), and `scontrol` says why.
 //! Publishing and verifying outputs stays in the scheduler (`run.rs`), which
 //! treats a finished Slurm task like a finished local process — so a rerun
@@ -24,11 +27,50 @@ use super::{Executor, Exit, Finished, Launch};
 /// How often `squeue` is asked (`URBANGS_SLURM_POLL_MS`, default 2000).
 const DEFAULT_POLL_MS: u64 = 2000;
 
+/// Hidden `urbangs` subcommand the job script runs the stage under:
+/// `urbangs __slurm-task RSS_FILE EXE ARGS...`.
+pub const TASK_CMD: &str = "__slurm-task";
+
+/// `urbangs __slurm-task RSS_FILE EXE ARGS...`: runs EXE with the caller's
+/// stdio, writes its peak RSS in KiB (wait4's `ru_maxrss`) to RSS_FILE and
+/// exits with its exit code (128 + signal when it was killed, as sh does).
+pub fn task_main(args: &[String]) -> std::process::ExitCode {
+    let [rss_path, exe, rest @ ..] = args else {
+        eprintln!("usage: urbangs {TASK_CMD} RSS_FILE EXE [ARGS...]");
+        return std::process::ExitCode::from(2);
+    };
+    let child = match Command::new(exe).args(rest).spawn() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("urbangs {TASK_CMD}: cannot run {exe}: {e}");
+            return std::process::ExitCode::from(127);
+        }
+    };
+    let (exit, rss) = super::wait4(child.id() as i32);
+    if let Some(kib) = rss {
+        let tmp = format!("{rss_path}.tmp");
+        if std::fs::write(&tmp, format!("{kib}\n")).is_ok() {
+            let _ = std::fs::rename(&tmp, rss_path);
+        }
+    }
+    let code = match exit {
+        Exit::Code(c) => c,
+        Exit::Signal(s) => 128 + s,
+        Exit::NotStarted(msg) => {
+            eprintln!("urbangs {TASK_CMD}: {msg}");
+            1
+        }
+    };
+    std::process::ExitCode::from(code.clamp(0, 255) as u8)
+}
+
 struct Task {
     id: usize,
     /// `123` for a plain job, `123_4` for array task 4.
     job: String,
     exit_path: PathBuf,
+    /// Written by `urbangs __slurm-task` before the exit file.
+    rss_path: PathBuf,
     slurm_out: PathBuf,
     submitted: Instant,
     /// When `squeue` first stopped listing the task without an exit file.
@@ -132,6 +174,7 @@ impl SlurmExecutor {
                         } else {
                             job_id.clone()
                         },
+                        rss_path: exit_path.with_extension("rss"),
                         exit_path,
                         slurm_out,
                         submitted: now,
@@ -203,6 +246,7 @@ impl SlurmExecutor {
             };
             launch.write_spec().map_err(|e| format!("{e:#}"))?;
             let _ = std::fs::remove_file(exit);
+            let _ = std::fs::remove_file(exit.with_extension("rss"));
             script.push_str(&format!(
                 "{i}) exe={}; spec={}; log={}; code={};;\n",
                 quote(&l.exe),
@@ -216,6 +260,14 @@ impl SlurmExecutor {
         );
         if gpus > 0 || s.gres.is_some() {
             script.push_str("export URBANGS_DEVICE=0\n");
+        }
+        // The runner itself measures the stage (same binary on the shared
+        // filesystem); without it the stage runs bare and RSS stays unknown.
+        if let Ok(me) = std::env::current_exe() {
+            script.push_str(&format!(
+                "{} {TASK_CMD} \"${{code%.exit}}.rss\" ",
+                quote(&me)
+            ));
         }
         script.push_str(
             "\"$exe\" --spec \"$spec\" </dev/null >\"$log\" 2>&1\nrc=$?\n\
@@ -361,7 +413,9 @@ impl SlurmExecutor {
                     id: t.id,
                     exit,
                     wall: t.submitted.elapsed(),
-                    peak_rss_kib: None,
+                    peak_rss_kib: std::fs::read_to_string(&t.rss_path)
+                        .ok()
+                        .and_then(|s| s.trim().parse().ok()),
                     device: t.device,
                 }),
                 None => keep.push(t),
