@@ -1,0 +1,66 @@
+#!/usr/bin/env python3
+"""The block-count table from run records (see partition_blocks.sh).
+
+Usage: partition_blocks_table.py PRESET TOTAL COARSE LABEL=RECORD.json ...
+Per configuration: refined blocks, merged test PSNR, seam band vs away
+PSNR, mesh F1, elapsed wall time of the configuration's run (its own
+stages partition → report; the prefix is cached) and the summed refine job
+time, and
+the peak RSS of the block processes (max and mean over refine jobs).
+"""
+import json
+import sys
+from datetime import datetime
+from pathlib import Path
+
+OWN = {"partition", "refine", "merge", "mesh", "metrics", "report"}
+
+
+def fmt(v, digits=2):
+    return "—" if v is None else f"{v:.{digits}f}"
+
+
+def main():
+    preset, total, coarse = sys.argv[1:4]
+    rows = []
+    for arg in sys.argv[4:]:
+        label, path = arg.split("=", 1)
+        rec = json.loads(Path(path).read_text())
+        jobs = rec["jobs"]
+        own = [j for j in jobs if j["stage"] in OWN and j["state"] == "executed"]
+        refine = [j for j in own if j["stage"] == "refine"]
+        metrics_job = next(j for j in jobs if j["stage"] == "metrics")
+        m = json.loads((Path(metrics_job["artifact"]) / "metrics.json").read_text())
+        seams = m.get("seams") or {}
+        rss = [j["peak_rss_kib"] / 1024 for j in refine if j.get("peak_rss_kib")]
+        elapsed = (rec.get("finished_unix") or 0) - rec["started_unix"]
+        rows.append(
+            "| {} | {} | {} | {} | {} / {} | {} | {} | {} | {} / {} | {} |".format(
+                label,
+                len(refine),
+                fmt(m.get("psnr")),
+                fmt(m.get("ssim"), 3),
+                fmt(seams.get("psnr_band")),
+                fmt(seams.get("psnr_away")),
+                fmt(m.get("f1"), 3),
+                fmt(elapsed, 0),
+                fmt(sum(j["wall_s"] for j in refine), 0),
+                fmt(max(rss) if rss else None, 0),
+                fmt(sum(rss) / len(rss) if rss else None, 0),
+                m.get("num_gaussians"),
+            )
+        )
+    print(
+        f"Synthetic `{preset}` city, {coarse} coarse iterations, {total} refine iterations in total "
+        f"(each of B blocks: {total}/B), generated {datetime.now():%Y-%m-%d %H:%M}.\n"
+    )
+    print(
+        "| blocks | refined | test PSNR | SSIM | seam PSNR band / away | F1 | stage wall s "
+        "(partition→report, elapsed) | refine wall s (summed) | block peak RSS MiB max / mean | #GS |"
+    )
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()
