@@ -1,4 +1,4 @@
-//! The command line: runner subcommands (`run`, `status`, `dag`, `gc`) and
+//! The command line: runner subcommands (`run`, `batch`, `status`, `dag`, `gc`) and
 //! git-style dispatch of anything else to `urbangs-<stage>`.
 //!
 //! Exit codes: 0 success; 1 a stage failed; 2 bad command line or
@@ -23,7 +23,7 @@ use crate::stageinfo::{self, StageInfos};
 use crate::status;
 use crate::workspace::Workspace;
 
-const SUBCOMMANDS: &[&str] = &["run", "status", "dag", "gc", "help"];
+const SUBCOMMANDS: &[&str] = &["run", "batch", "status", "dag", "gc", "help"];
 
 #[derive(Parser)]
 #[command(
@@ -41,6 +41,8 @@ struct Cli {
 enum Cmd {
     /// Run the pipeline: execute stale stages, reuse cached ones.
     Run(RunArgs),
+    /// Run a batch of scenes / ablation entries, then write one report.
+    Batch(BatchArgs),
     /// Show every stage (and fan-out item): cached, stale, failed or missing.
     Status {
         #[command(flatten)]
@@ -106,6 +108,38 @@ struct RunArgs {
     #[arg(long)]
     dry_run: bool,
     /// Jobs running at once (default: number of CPUs).
+    #[arg(long, short = 'j')]
+    jobs: Option<usize>,
+    /// GPU slots the local executor hands out (default 1).
+    #[arg(long, env = "URBANGS_GPUS")]
+    gpus: Option<usize>,
+    #[arg(long, value_enum, default_value_t = ExecutorKind::Local)]
+    executor: ExecutorKind,
+}
+
+#[derive(Args)]
+struct BatchArgs {
+    /// Batch file: `entries:` each with a name, optional pipeline, dataset and `set:` overrides.
+    batch: PathBuf,
+    /// Workspace directory shared by every entry (so identical stages are computed once).
+    #[arg(long, env = "URBANGS_WORKSPACE", default_value = ".urbangs")]
+    workspace: PathBuf,
+    /// Report directory (default: <workspace>/batches/<batch name>/).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Override a value in every entry, after the batch file's own overrides.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Run only this entry (repeatable); the report then lists only these.
+    #[arg(long, value_name = "ENTRY")]
+    only: Vec<String>,
+    /// Relative dataset paths of the entries start here (default: the batch file's `data_root`, else its folder).
+    #[arg(long)]
+    data_root: Option<PathBuf>,
+    /// Show what each entry would run, run nothing.
+    #[arg(long)]
+    dry_run: bool,
+    /// Jobs running at once within an entry (default: number of CPUs).
     #[arg(long, short = 'j')]
     jobs: Option<usize>,
     /// GPU slots the local executor hands out (default 1).
@@ -227,7 +261,70 @@ fn execute(cli: Cli, argv: &[String]) -> Result<ExitCode, Fail> {
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Run(a) => run_cmd(a, argv),
+        Cmd::Batch(a) => batch_cmd(a, argv),
     }
+}
+
+fn batch_cmd(a: BatchArgs, argv: &[String]) -> Result<ExitCode, Fail> {
+    use crate::batch::{self, Batch, BatchOptions};
+    let b = config(Batch::load(&a.batch, a.data_root.as_deref()))?;
+    let set = config(
+        a.set
+            .iter()
+            .map(|s| Override::parse(s))
+            .collect::<anyhow::Result<Vec<_>>>(),
+    )?;
+    let opts = BatchOptions {
+        workspace: Workspace::new(&a.workspace),
+        out: a.out.clone(),
+        set,
+        only: a.only.clone(),
+        args: argv.to_vec(),
+    };
+    config(batch::select(&b, &opts.only))?;
+    if a.dry_run {
+        config(batch::dry_run(&b, &opts))?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let _lock = opts.workspace.lock().map_err(|e| Fail(3, e))?;
+    let mut progress = Progress::new();
+    let swept = opts.workspace.sweep_partials().map_err(|e| Fail(1, e))?;
+    if swept > 0 {
+        progress.line(&format!(
+            "removed {swept} unfinished output(s) left by an interrupted run"
+        ));
+    }
+    signals::install();
+    let (jobs, gpus, kind) = (a.jobs, a.gpus, a.executor);
+    let mut make_exec = || -> anyhow::Result<Box<dyn crate::executor::Executor>> {
+        Ok(match kind {
+            ExecutorKind::Local => Box::new(LocalExecutor::new(Capacity::detect(jobs, gpus))),
+            ExecutorKind::Slurm => Box::new(SlurmExecutor::new(jobs)?),
+        })
+    };
+    let outcome =
+        batch::run_batch(&b, &opts, &mut make_exec, &mut progress).map_err(|e| Fail(1, e))?;
+    if outcome.interrupted {
+        return Ok(ExitCode::from(130));
+    }
+    if outcome.any_failed() {
+        let names: Vec<&str> = outcome
+            .report
+            .entries
+            .iter()
+            .filter(|e| e.status != batch::EntryStatus::Ok)
+            .map(|e| e.name.as_str())
+            .collect();
+        eprintln!(
+            "error: {} of {} entries failed ({}); see {}",
+            names.len(),
+            outcome.report.entries.len(),
+            names.join(", "),
+            outcome.out_dir.join(batch::REPORT_MD).display()
+        );
+        return Ok(ExitCode::from(1));
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn run_cmd(a: RunArgs, argv: &[String]) -> Result<ExitCode, Fail> {
@@ -265,6 +362,7 @@ fn run_cmd(a: RunArgs, argv: &[String]) -> Result<ExitCode, Fail> {
         needed,
         forced,
         args: argv.to_vec(),
+        batch: None,
     };
     let outcome = match a.executor {
         ExecutorKind::Local => {

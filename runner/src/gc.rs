@@ -1,5 +1,6 @@
 //! `urbangs gc`: removes published artifacts and work directories that
-//! the latest run did not use (run records and logs are kept).
+//! the latest run did not use (run records and logs are kept); for a
+//! batch, the latest run is every entry of the latest batch invocation.
 
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -33,9 +34,18 @@ pub fn gc(ws: &Workspace, dry_run: bool) -> anyhow::Result<GcReport> {
             ws.root.display()
         );
     };
-    let keep: HashSet<(String, String)> = latest
-        .jobs
+    // A batch leaves one record per entry: the latest batch invocation as a
+    // whole is "the latest run", or gc would delete every other entry.
+    let records = match &latest.batch {
+        Some(tag) => RunRecord::load_all(&ws.runs())
+            .into_iter()
+            .filter(|r| r.batch.as_ref().is_some_and(|t| t.batch_id == tag.batch_id))
+            .collect(),
+        None => vec![latest],
+    };
+    let keep: HashSet<(String, String)> = records
         .iter()
+        .flat_map(|r| r.jobs.iter())
         .filter_map(|j| Some((j.stage.clone(), j.key.clone()?)))
         .collect();
     let mut report = GcReport {

@@ -11,6 +11,7 @@
 //! machine-readable run record. `status`, `dag` and `gc` are read-mostly
 //! views of the same model.
 
+pub mod batch;
 pub mod cache;
 pub mod cli;
 pub mod dag;

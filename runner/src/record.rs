@@ -91,6 +91,9 @@ pub struct RunRecord {
     pub cached: usize,
     pub failed: usize,
     pub jobs: Vec<JobRecord>,
+    /// Set when the run is one entry of `urbangs batch`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub batch: Option<crate::batch::BatchTag>,
 }
 
 impl RunRecord {

@@ -27,6 +27,8 @@ pub struct RunOptions {
     /// Stages to rerun even when cached (`--force`, `--from` + descendants).
     pub forced: Vec<bool>,
     pub args: Vec<String>,
+    /// Tags the run record when this run is one entry of a batch.
+    pub batch: Option<crate::batch::BatchTag>,
 }
 
 enum St {
@@ -83,6 +85,7 @@ pub fn run(
         cached: 0,
         failed: 0,
         jobs: Vec::new(),
+        batch: opts.batch.clone(),
     };
     let record_path = record.save(&ws.runs())?;
     progress.line(&format!(

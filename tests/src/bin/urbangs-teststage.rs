@@ -3,7 +3,8 @@
 //! of its inputs, so content flows downstream), and on request sleeps with
 //! progress events, fails, fails until its work directory has seen N
 //! attempts (intra-stage resume), waits for a file, exits 0 without its
-//! declared output, or publishes a fan-out list `blocks`.
+//! declared output, publishes a fan-out list `blocks`, or writes a given
+//! `metrics.json`.
 
 use std::path::Path;
 use std::process::ExitCode;
@@ -41,6 +42,10 @@ struct Params {
     /// Before finishing, wait (up to a minute) until this file exists.
     #[arg(long)]
     wait_for: Option<String>,
+    /// Also write this text as metrics.json (stands in for the metrics
+    /// stage in the batch tests).
+    #[arg(long)]
+    metrics_json: Option<String>,
 }
 
 struct TestStage;
@@ -184,6 +189,9 @@ impl Stage for TestStage {
                 serde_json::to_value(p)?,
             )?;
             std::process::exit(0);
+        }
+        if let Some(m) = &p.metrics_json {
+            std::fs::write(ctx.out_dir().join("metrics.json"), m)?;
         }
         std::fs::write(ctx.out_dir().join("out.txt"), out)?;
         Ok(())

@@ -1,0 +1,36 @@
+# Issue 8's acceptance comparison: global pruning of the coarse model at the
+# same pruned fraction with SAGP, LightGaussian and plain opacity, against no
+# pruning (paper §3.3; the paper's Russian scene: 6.37M → 2.45M Gaussians,
+# PSNR 24.68 → 24.66, F1 0.543 → 0.546, LightGaussian 3.02M / 24.53 / 0.528).
+#
+#   urbangs batch benchmarks/sagp.yaml
+#   urbangs batch benchmarks/sagp.yaml --set synth.preset=small --set coarse.iterations=3000 \
+#       --set refine.iterations=1500
+#
+# The `sagp` stage sits between coarse training and partitioning; its params
+# `method` (sagp | lightgaussian | lwp | opacity) and `fraction` (share of the
+# Gaussians pruned, rule=fraction) are all that differ, so every entry shares
+# the dataset, import, priors and the coarse model, and only pruning,
+# partition, refinement, merge, mesh and metrics run per entry. "No pruning"
+# is fraction 0 (the stage still runs, keeping every Gaussian). The batch
+# report's stage-cost table gives the peak RSS of the refine stage that
+# follows each method (the largest block).
+#
+# The common settings match benchmarks/ablation.yaml, so the `sagp` entry is
+# the ablation's `full` entry and costs nothing when both batches share a
+# workspace.
+name: sagp
+pipeline: ../pipeline.yaml
+set:
+  synth.preset: tiny
+  coarse.iterations: 300
+  refine.iterations: 100
+entries:
+  - name: no-pruning
+    set: {sagp.fraction: 0.0}
+  - name: sagp
+    set: {sagp.method: sagp, sagp.fraction: 0.6}
+  - name: lightgaussian
+    set: {sagp.method: lightgaussian, sagp.fraction: 0.6}
+  - name: opacity
+    set: {sagp.method: opacity, sagp.fraction: 0.6}
