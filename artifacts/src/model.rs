@@ -154,7 +154,55 @@ pub fn encode_gaussians(g: &Gaussians) -> Vec<u8> {
         ("format".to_string(), "urbangs-gaussians".to_string()),
         ("sh_degree".to_string(), g.sh_degree.to_string()),
     ]);
-    safetensors::serialize(views, Some(meta)).expect("tensors serialise")
+    let bytes = safetensors::serialize(views, Some(meta)).expect("tensors serialise");
+    canonical_header(bytes)
+}
+
+/// Rewrites the safetensors header with the metadata keys sorted.
+/// `safetensors::serialize` takes the metadata as a `HashMap`, whose
+/// iteration order is random per process, so the same model could be
+/// written as different bytes by two runs (which broke the byte-identical
+/// resume check). Data offsets refer to the data section, so only the
+/// header changes; it is re-padded with spaces to 8 bytes as the format
+/// requires.
+fn canonical_header(bytes: Vec<u8>) -> Vec<u8> {
+    let n = u64::from_le_bytes(bytes[..8].try_into().expect("8-byte length")) as usize;
+    let header: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_slice(&bytes[8..8 + n]).expect("safetensors writes JSON");
+    let mut text = String::from("{");
+    let mut first = true;
+    let mut push = |key: &str, value: String| {
+        if !std::mem::take(&mut first) {
+            text.push(',');
+        }
+        text += &serde_json::to_string(key).expect("string serialises");
+        text.push(':');
+        text += &value;
+    };
+    if let Some(meta) = header.get("__metadata__").and_then(|m| m.as_object()) {
+        let sorted: std::collections::BTreeMap<&String, &serde_json::Value> = meta.iter().collect();
+        push(
+            "__metadata__",
+            serde_json::to_string(&sorted).expect("metadata serialises"),
+        );
+    }
+    // Tensor entries in name order (their offsets do not depend on it).
+    let tensors: std::collections::BTreeMap<&String, &serde_json::Value> = header
+        .iter()
+        .filter(|(k, _)| k.as_str() != "__metadata__")
+        .collect();
+    for (k, v) in tensors {
+        push(k, serde_json::to_string(v).expect("tensor info serialises"));
+    }
+    text.push('}');
+    while text.len() % 8 != 0 {
+        text.push(' ');
+    }
+    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - 8 - n);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(text.as_bytes());
+    out.extend_from_slice(&bytes[8 + n..]);
+    out
 }
 
 /// Parses `gaussians.safetensors` bytes (`path` only names the file in errors).
@@ -228,6 +276,24 @@ mod tests {
             let back = decode_gaussians(&encode_gaussians(&g), Path::new("g")).unwrap();
             assert_eq!(back, g);
         }
+    }
+
+    #[test]
+    fn the_same_model_is_always_the_same_bytes() {
+        // Every `HashMap` gets its own random hash keys, so without the
+        // canonical header the metadata order varies between these calls.
+        let g = sample(3);
+        let first = encode_gaussians(&g);
+        for _ in 0..20 {
+            assert_eq!(encode_gaussians(&g), first);
+        }
+        let n = u64::from_le_bytes(first[..8].try_into().unwrap()) as usize;
+        assert_eq!(n % 8, 0, "header padded to 8 bytes");
+        let header = std::str::from_utf8(&first[8..8 + n]).unwrap();
+        assert!(
+            header.starts_with(r#"{"__metadata__":{"format":"urbangs-gaussians","sh_degree":"3"}"#),
+            "{header}"
+        );
     }
 
     #[test]
