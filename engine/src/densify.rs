@@ -14,7 +14,8 @@
 //!   exceed it, the ones with the largest gradients win.
 //! * Prune: opacity below `min_opacity`, and (after the first opacity reset)
 //!   Gaussians larger than `max_screen_size` pixels on screen or than
-//!   `big_world_fraction · extent` in the world.
+//!   `big_world_fraction · extent` in the world — except background (sky)
+//!   Gaussians beyond [`DensifyConfig::background`].
 //! * Opacity reset: opacities are clamped to at most 0.01 and their Adam
 //!   moments forgotten.
 //! * Pruning hooks: [`PruneSchedule`] turns fractions of training into
@@ -47,6 +48,25 @@ pub struct DensifyConfig {
     pub split_samples: usize,
     /// Hard cap on the number of Gaussians (a memory budget).
     pub max_gaussians: usize,
+    /// Gaussians beyond this sphere are background (the sky) and are never
+    /// pruned for their size: they are huge in world units by design.
+    #[serde(default)]
+    pub background: Option<BackgroundSphere>,
+}
+
+/// The region beyond which Gaussians are background (see
+/// [`DensifyConfig::background`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BackgroundSphere {
+    pub centre: [f32; 3],
+    pub radius: f32,
+}
+
+impl BackgroundSphere {
+    pub fn contains_background(&self, mean: [f32; 3]) -> bool {
+        let d = Vec3::from_array(mean) - Vec3::from_array(self.centre);
+        d.length() > self.radius
+    }
 }
 
 impl Default for DensifyConfig {
@@ -59,6 +79,7 @@ impl Default for DensifyConfig {
             big_world_fraction: 0.1,
             split_samples: 2,
             max_gaussians: 5_000_000,
+            background: None,
         }
     }
 }
@@ -317,7 +338,11 @@ pub fn densify_and_prune<R: Rng>(
         if !*k || is_frozen(&frozen, i) {
             continue;
         }
+        let background = cfg
+            .background
+            .is_some_and(|b| b.contains_background(model.mean(i)));
         let big = prune_big
+            && !background
             && (stats.max_radii[i] > cfg.max_screen_size
                 || max_scale(model, i) > cfg.big_world_fraction * extent);
         if model.opacity(i) < cfg.min_opacity || big {

@@ -1,7 +1,16 @@
 //! `urbangs-train` as the pipeline runs it, on the tiny synthetic city
-//! (synth → colmap-import → train, prior-free): outputs, statistics, and a
-//! run killed part-way that, rerun, resumes from its work-directory
-//! checkpoint and ends with the same model bytes as an uninterrupted run.
+//! (synth → colmap-import → train, prior-free, sky on): outputs,
+//! statistics, and runs interrupted at chosen iterations that, rerun, resume
+//! from their work-directory checkpoint and end with the same model bytes as
+//! an uninterrupted run.
+//!
+//! The interruptions are `URBANGS_TRAIN_ABORT_AT=N` (the stage aborts right
+//! after iteration N, like a kill there), so the points are exact and the
+//! test is deterministic. With densification every 5 iterations, an opacity
+//! reset at 15 and a SAGP pruning hook at 24, the points cover: between two
+//! checkpoints (7), right after one (10), after densification and the reset
+//! but before the next checkpoint (16), just before the hook so the resumed
+//! run runs the hook itself (23), and after it (33).
 
 use std::path::Path;
 use std::process::Command;
@@ -26,17 +35,23 @@ fn train_cmd(scene: &Path, out: &Path) -> Command {
         "--checkpoint-every",
         "5",
         "--max-gaussians",
-        "4000",
+        "12000",
+        "--densify-min-interval",
+        "5",
+        "--opacity-reset-min-interval",
+        "15",
+        "--prune-at",
+        "0.6",
+        "--prune-method",
+        "sagp",
+        "--sky",
+        "on",
     ]);
+    c.env_remove("URBANGS_TRAIN_ABORT_AT");
     c
 }
 
 #[test]
-// Known failure, kept visible: after the branches were merged, the resumed
-// run differs from the uninterrupted one in this stage-level test (the
-// engine-level resume test in `engine/src/train/` still passes). Run with
-// `cargo test -p urbangs-tests --test train_stage -- --ignored`; see issue 6.
-#[ignore = "stage-level resume is not bit-identical after the merge; tracked on issue 6"]
 fn trains_writes_outputs_and_resumes_bit_identically() {
     let tmp = tempfile::tempdir().unwrap();
     let synth = tmp.path().join("synth");
@@ -77,22 +92,29 @@ fn trains_writes_outputs_and_resumes_bit_identically() {
     }
     assert!(!stats["loss_curves"].as_array().unwrap().is_empty());
 
-    // Kill a second run part-way (after at least one checkpoint), rerun it.
-    let b = tmp.path().join("b");
-    let mut child = train_cmd(&scene, &b).spawn().unwrap();
-    let work = tmp.path().join("b.work").join("checkpoint.bin");
-    let t0 = std::time::Instant::now();
-    while !work.exists() && t0.elapsed().as_secs() < 60 {
-        std::thread::sleep(std::time::Duration::from_millis(20));
+    let reference = std::fs::read(a.join("gaussians.safetensors")).unwrap();
+
+    for abort in [7, 10, 16, 23, 33] {
+        let b = tmp.path().join(format!("b{abort}"));
+        let out = train_cmd(&scene, &b)
+            .env("URBANGS_TRAIN_ABORT_AT", abort.to_string())
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "the run was to abort at {abort}");
+        assert!(!b.exists(), "an aborted run publishes nothing");
+        let ckpt = tmp.path().join(format!("b{abort}.work/checkpoint.bin"));
+        assert!(ckpt.is_file(), "no checkpoint after aborting at {abort}");
+        let resumed = train_cmd(&scene, &b).output().unwrap();
+        assert!(resumed.status.success());
+        let log = String::from_utf8_lossy(&resumed.stderr);
+        let from = abort / 5 * 5;
+        assert!(
+            log.contains(&format!("resuming from iteration {from}")),
+            "abort at {abort}: {log}"
+        );
+        assert!(
+            std::fs::read(b.join("gaussians.safetensors")).unwrap() == reference,
+            "the run aborted at iteration {abort} and resumed from {from} differs from the uninterrupted one"
+        );
     }
-    let _ = child.kill();
-    let _ = child.wait();
-    let resumed_from_checkpoint = work.exists();
-    run(&mut train_cmd(&scene, &b));
-    assert!(resumed_from_checkpoint || b.join("gaussians.safetensors").exists());
-    assert_eq!(
-        std::fs::read(a.join("gaussians.safetensors")).unwrap(),
-        std::fs::read(b.join("gaussians.safetensors")).unwrap(),
-        "resumed run differs from the uninterrupted one"
-    );
 }

@@ -5,9 +5,11 @@
 //! * [`init`]: initial Gaussians from sparse points (or random) and the
 //!   scene extent;
 //! * [`trainer`]: one run as a resumable, deterministic state machine;
-//! * [`views`]: training views at a lower resolution.
+//! * [`views`]: training views at a lower resolution;
+//! * [`sky`]: the sky as Gaussians on a sphere beyond the scene.
 
 pub mod checkpoint;
 pub mod init;
+pub mod sky;
 pub mod trainer;
 pub mod views;

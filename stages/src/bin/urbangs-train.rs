@@ -16,14 +16,16 @@ use urbangs_artifacts::model::{KIND, SCHEMA_VERSION, read_model, write_model};
 use urbangs_artifacts::plan::Plan;
 use urbangs_artifacts::priors::Priors as PriorsArtifact;
 use urbangs_artifacts::scene::{Scene, Split};
-use urbangs_engine::densify::{OpacityPruner, PruneSchedule, PruneScorer, Visibility};
+use urbangs_engine::densify::{PruneSchedule, PruneScorer};
 use urbangs_engine::gaussians::Gaussians;
 use urbangs_engine::image::ImageF32;
 use urbangs_engine::loss::inverse_depth::Confidence;
 use urbangs_engine::loss::ssim::{SsimConvention, ssim};
 use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
-use urbangs_engine::sagp::{self, MethodParams, PruneMethod, PruneRule, ScoreInputs};
+use urbangs_engine::sagp::hook::ScorePruner;
+use urbangs_engine::sagp::{PruneMethod, PruneRule};
 use urbangs_engine::train::init;
+use urbangs_engine::train::sky::{self, SkyLayout, SkySphere};
 use urbangs_engine::train::trainer::{TrainConfig, TrainView, Trainer};
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
 
@@ -121,6 +123,21 @@ struct TrainParams {
     /// Background colour (r,g,b in [0,1])
     #[arg(long, default_value = "0,0,0")]
     background: String,
+    /// Sky Gaussians on a sphere beyond the scene (coarse mode): auto (when the depth priors mark sky pixels), on or off
+    #[arg(long, default_value = "auto")]
+    sky: String,
+    /// Sky sphere radius as a multiple of the farthest camera / 95th-percentile sparse point from the mean camera centre
+    #[arg(long, default_value_t = 10.0)]
+    sky_radius_factor: f64,
+    /// Spacing of the sky Gaussians, in pixels of the median training camera
+    #[arg(long, default_value_t = 4.0)]
+    sky_spacing_px: f64,
+    /// Initial opacity of the sky Gaussians
+    #[arg(long, default_value_t = 0.5)]
+    sky_opacity: f32,
+    /// At most this many sky Gaussians
+    #[arg(long, default_value_t = 100_000)]
+    sky_max_gaussians: usize,
     /// Checkpoint every this many iterations (0: never)
     #[arg(long, default_value_t = 500)]
     checkpoint_every: u64,
@@ -199,36 +216,30 @@ fn config(p: &TrainParams) -> anyhow::Result<TrainConfig> {
     Ok(c)
 }
 
-/// The pruning hook's scorer: SAGP and the baselines from `engine::sagp`.
-struct HookScorer {
-    method: PruneMethod,
-    fraction: f64,
+/// Whether to add sky Gaussians, from the `sky` param and the priors.
+fn sky_wanted(mode: &str, train: &[TrainView]) -> anyhow::Result<(bool, String)> {
+    let share = sky::sky_share(train);
+    let seen = match share {
+        Some(f) => format!("the depth priors call {:.1} % of the pixels sky", 100.0 * f),
+        None => "no depth priors".to_string(),
+    };
+    Ok(match mode {
+        "on" => (true, format!("sky=on ({seen})")),
+        "off" => (false, format!("sky=off ({seen})")),
+        // 0.5 %: a few stray invalid prior pixels are not a sky.
+        "auto" => (
+            share.is_some_and(|f| f > 0.005),
+            format!("sky=auto: {seen}"),
+        ),
+        other => bail!("unknown sky mode '{other}'; use auto, on or off"),
+    })
 }
 
-impl PruneScorer for HookScorer {
-    fn name(&self) -> &str {
-        self.method.name()
-    }
-
-    fn keep(&mut self, model: &Gaussians, vis: &Visibility) -> Vec<bool> {
-        let hits: Vec<f32> = vis.hits.iter().map(|&h| h as f32).collect();
-        let sig: Vec<f32> = vis.significance.iter().map(|&s| s as f32).collect();
-        let inputs = ScoreInputs {
-            means: &model.means,
-            log_scales: &model.log_scales,
-            opacity_logits: &model.opacity_logits,
-            hits: &hits,
-        };
-        match sagp::score(self.method, &inputs, Some(&sig), &MethodParams::default()) {
-            Ok(s) => sagp::keep_mask(&s.scores, &model.means, PruneRule::Fraction(self.fraction)),
-            // A degenerate model (e.g. all Gaussians in one cell) falls back
-            // to opacity, which is always defined.
-            Err(_) => OpacityPruner {
-                ratio: self.fraction,
-            }
-            .keep(model, vis),
-        }
-    }
+/// Aborts the process right after iteration `URBANGS_TRAIN_ABORT_AT` (and
+/// its checkpoint, if one is due), like a kill at that point: the resume
+/// tests use it to interrupt a run at exact, repeatable iterations.
+fn abort_at() -> Option<u64> {
+    std::env::var("URBANGS_TRAIN_ABORT_AT").ok()?.parse().ok()
 }
 
 /// Training views (+ priors) of the scene, restricted to `names` if given.
@@ -370,7 +381,7 @@ impl Stage for Train {
 
     fn run(ctx: &mut StageContext, p: &TrainParams) -> anyhow::Result<()> {
         let started = Instant::now();
-        let cfg = config(p)?;
+        let mut cfg = config(p)?;
         let refine = match p.mode.as_str() {
             "coarse" => false,
             "refine" => true,
@@ -460,7 +471,16 @@ impl Stage for Train {
 
         let cams: Vec<_> = train.iter().map(|v| v.camera).collect();
         let extent = init::scene_extent(&cams);
-        let model = match start {
+        // The sky sphere comes from the whole training split, so coarse and
+        // every refine block agree on it.
+        let scene_cams: Vec<_> = scene
+            .split_indices(Split::Train)
+            .into_iter()
+            .map(|i| scene.views()[i].camera)
+            .collect();
+        let sphere = SkySphere::around(&scene_cams, &scene.points.xyz, p.sky_radius_factor);
+        let given_model = start.is_some();
+        let mut model = match start {
             Some(m) => m,
             None if !scene.points.is_empty() => {
                 let cols: Vec<[f32; 3]> = scene
@@ -484,6 +504,36 @@ impl Stage for Train {
                 )
             }
         };
+        if given_model {
+            // A coarse model may carry sky Gaussians: keep density control
+            // off their size as the coarse run did.
+            let bg = sphere.background();
+            if (0..model.len()).any(|i| bg.contains_background(model.mean(i))) {
+                cfg.densify.background = Some(bg);
+            }
+        } else {
+            let (want, why) = sky_wanted(&p.sky, &train)?;
+            if want {
+                let layout = SkyLayout {
+                    spacing_px: p.sky_spacing_px,
+                    opacity: p.sky_opacity,
+                    max_gaussians: p.sky_max_gaussians,
+                };
+                let sky = sky::sky_gaussians(&sphere, &train, &layout, model.sh_degree);
+                ctx.events.info(format!(
+                    "{why}: {} sky Gaussians on a sphere of radius {:.1} around ({:.2}, {:.2}, {:.2})",
+                    sky.len(),
+                    sphere.radius,
+                    sphere.centre.x,
+                    sphere.centre.y,
+                    sphere.centre.z
+                ));
+                model.extend(&sky);
+                cfg.densify.background = Some(sphere.background());
+            } else {
+                ctx.events.info(format!("{why}: no sky Gaussians"));
+            }
+        }
 
         // Resume from the work directory when a matching checkpoint exists.
         let inputs_id = serde_json::to_string(&ctx.spec.input_hashes).unwrap_or_default();
@@ -501,26 +551,37 @@ impl Stage for Train {
         };
 
         let method: PruneMethod = p.prune_method.parse()?;
-        let mut scorer = HookScorer {
-            method,
-            fraction: p.prune_fraction,
-        };
-        let mut last_active = String::new();
+        let mut scorer = ScorePruner::new(method, PruneRule::Fraction(p.prune_fraction));
+        // Views with and without priors alternate, so the set of active
+        // terms may change every iteration: log each set once, when it first
+        // occurs, and how often each ran at the end.
+        let mut active_seen: Vec<(String, u64)> = Vec::new();
+        let abort_at = abort_at();
         let mut window = (Instant::now(), trainer.iteration);
         while !trainer.done() {
             let r = trainer.step(&CpuRasterizer, &train, &mut scorer)?;
             let active = r.active.describe();
-            if active != last_active {
-                ctx.events
-                    .info(format!("iteration {}: active terms {active}", r.iteration));
-                last_active = active;
+            match active_seen.iter_mut().find(|(a, _)| *a == active) {
+                Some((_, n)) => *n += 1,
+                None => {
+                    ctx.events
+                        .info(format!("iteration {}: active terms {active}", r.iteration));
+                    active_seen.push((active, 1));
+                }
             }
             if let Some(n) = r.pruned {
-                ctx.events.info(format!(
-                    "iteration {}: pruning hook ({}) removed {n} Gaussians",
-                    r.iteration,
-                    scorer.name()
-                ));
+                match &scorer.last_error {
+                    Some(e) => ctx.events.warn(format!(
+                        "iteration {}: pruning hook ({}) could not score the model, kept every Gaussian: {e}",
+                        r.iteration,
+                        scorer.name()
+                    )),
+                    None => ctx.events.info(format!(
+                        "iteration {}: pruning hook ({}) removed {n} Gaussians",
+                        r.iteration,
+                        scorer.name()
+                    )),
+                }
             }
             if r.iteration % p.progress_every.max(1) == 0 || trainer.done() {
                 let dt = window.0.elapsed().as_secs_f64();
@@ -548,6 +609,21 @@ impl Stage for Train {
             if p.checkpoint_every > 0 && r.iteration % p.checkpoint_every == 0 && !trainer.done() {
                 write_atomic(&ckpt_path, &trainer.checkpoint(&inputs_id))?;
             }
+            if abort_at == Some(r.iteration) {
+                ctx.events.warn(format!(
+                    "URBANGS_TRAIN_ABORT_AT: aborting after iteration {}",
+                    r.iteration
+                ));
+                std::process::abort();
+            }
+        }
+        if active_seen.len() > 1 {
+            let runs: Vec<String> = active_seen
+                .iter()
+                .map(|(a, n)| format!("{a} ×{n}"))
+                .collect();
+            ctx.events
+                .info(format!("active terms over the run: {}", runs.join("; ")));
         }
 
         // Outputs: the owned Gaussians (refine) or the whole model.
