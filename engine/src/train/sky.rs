@@ -30,6 +30,7 @@ use super::trainer::TrainView;
 use crate::camera::Camera;
 use crate::densify::BackgroundSphere;
 use crate::gaussians::{Gaussians, SH_C0, logit, sh_coeffs};
+use crate::loss::inverse_depth::prior_is_valid;
 
 /// Centre and radius of the sky sphere (world units).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -117,7 +118,7 @@ pub fn sky_share(views: &[TrainView]) -> Option<f64> {
     let (mut sky, mut all) = (0usize, 0usize);
     for v in views {
         if let Some(p) = &v.prior_inv_depth {
-            sky += p.data.iter().filter(|&&d| !(d > 0.0)).count();
+            sky += p.data.iter().filter(|&&d| !prior_is_valid(d)).count();
             all += p.data.len();
         }
     }
@@ -162,7 +163,7 @@ pub fn sky_gaussians(
             let c = v.image.pixel(x, y);
             match &v.prior_inv_depth {
                 Some(prior) => {
-                    if !(prior.pixel(x, y)[0] > 0.0) {
+                    if !prior_is_valid(prior.pixel(x, y)[0]) {
                         (0..3).for_each(|i| sky[i] += c[i] as f64);
                         sky_n += 1;
                     }
