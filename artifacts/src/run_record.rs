@@ -92,6 +92,19 @@ pub struct RunRecord {
     pub cached: usize,
     pub failed: usize,
     pub jobs: Vec<JobRecord>,
+    /// Set when the run is one entry of `urbangs batch`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub batch: Option<BatchTag>,
+}
+
+/// Marks a run record as one entry of a batch invocation.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct BatchTag {
+    /// The batch's name.
+    pub batch: String,
+    pub entry: String,
+    /// One id per `urbangs batch` invocation (shared by its entries' records).
+    pub batch_id: String,
 }
 
 impl RunRecord {

@@ -62,15 +62,7 @@ use crate::stageinfo::StageInfos;
 use crate::status;
 use crate::workspace::{self, Workspace};
 
-/// Marks a run record as one entry of a batch invocation.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct BatchTag {
-    /// The batch's name.
-    pub batch: String,
-    pub entry: String,
-    /// One id per `urbangs batch` invocation (shared by its entries' records).
-    pub batch_id: String,
-}
+pub use crate::record::BatchTag;
 
 pub const DEFAULT_METRICS_STAGE: &str = "metrics";
 

@@ -1,12 +1,8 @@
-<<<<<<< HEAD
-//! The command line: runner subcommands (`run`, `status`, `dag`, `gc`,
-//! `report`) and git-style dispatch of anything else to `urbangs-<stage>`.
-//! `urbangs report` with the stage harness's own flags (`--out`, `--spec`,
-//! `--describe`) runs `urbangs-report` by hand like any other stage.
-=======
-//! The command line: runner subcommands (`run`, `batch`, `status`, `dag`, `gc`) and
-//! git-style dispatch of anything else to `urbangs-<stage>`.
->>>>>>> batch
+//! The command line: runner subcommands (`run`, `batch`, `status`, `dag`,
+//! `gc`, `report`) and git-style dispatch of anything else to
+//! `urbangs-<stage>`. `urbangs report` with the stage harness's own flags
+//! (`--out`, `--spec`, `--describe`) runs `urbangs-report` by hand like any
+//! other stage.
 //!
 //! Exit codes: 0 success; 1 a stage failed; 2 bad command line or
 //! pipeline (YAML, references, cycles, params); 3 the workspace is locked
@@ -30,14 +26,10 @@ use crate::stageinfo::{self, StageInfos};
 use crate::status;
 use crate::workspace::Workspace;
 
-<<<<<<< HEAD
-const SUBCOMMANDS: &[&str] = &["run", "status", "dag", "gc", "report", "help"];
+const SUBCOMMANDS: &[&str] = &["run", "batch", "status", "dag", "gc", "report", "help"];
 /// Flags that only a stage executable takes: `urbangs report --out DIR`
 /// is the report stage run by hand, not the runner's `report`.
 const STAGE_FLAGS: &[&str] = &["--out", "--spec", "--describe"];
-=======
-const SUBCOMMANDS: &[&str] = &["run", "batch", "status", "dag", "gc", "help"];
->>>>>>> batch
 
 #[derive(Parser)]
 #[command(
@@ -294,8 +286,8 @@ fn execute(cli: Cli, argv: &[String]) -> Result<ExitCode, Fail> {
             Ok(ExitCode::SUCCESS)
         }
         Cmd::Run(a) => run_cmd(a, argv),
-<<<<<<< HEAD
         Cmd::Report { workspace, set } => report_cmd(&workspace, set),
+        Cmd::Batch(a) => batch_cmd(a, argv),
     }
 }
 
@@ -423,9 +415,6 @@ fn report_cmd(workspace: &Path, extra_set: Vec<String>) -> Result<ExitCode, Fail
         println!("report: {}", dir.join("report.html").display());
     }
     Ok(code)
-=======
-        Cmd::Batch(a) => batch_cmd(a, argv),
-    }
 }
 
 fn batch_cmd(a: BatchArgs, argv: &[String]) -> Result<ExitCode, Fail> {
@@ -488,7 +477,6 @@ fn batch_cmd(a: BatchArgs, argv: &[String]) -> Result<ExitCode, Fail> {
         return Ok(ExitCode::from(1));
     }
     Ok(ExitCode::SUCCESS)
->>>>>>> batch
 }
 
 fn run_cmd(a: RunArgs, argv: &[String]) -> Result<ExitCode, Fail> {

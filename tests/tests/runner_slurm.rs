@@ -6,7 +6,6 @@ mod runner_common;
 mod slurm_common;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 use runner_common::{Env, sorted};
