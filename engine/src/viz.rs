@@ -98,8 +98,10 @@ mod tests {
 
     #[test]
     fn turbo_runs_blue_to_red_and_error_map_saturates() {
-        let (lo, hi) = (turbo(0.0), turbo(1.0));
-        assert!(lo[2] > lo[0], "turbo(0) is bluish: {lo:?}");
+        // The polynomial fit is near-black at exactly 0 (r 0.136 > b 0.107),
+        // so the blue end is checked just above it.
+        let (lo, hi) = (turbo(0.1), turbo(1.0));
+        assert!(lo[2] > 2.0 * lo[0], "turbo(0.1) is bluish: {lo:?}");
         assert!(hi[0] > hi[2], "turbo(1) is reddish: {hi:?}");
         let a = ImageF32::from_vec(2, 1, 3, vec![0.0, 0.0, 0.0, 1.0, 1.0, 1.0]);
         let b = ImageF32::zeros(2, 1, 3);

@@ -87,7 +87,7 @@ fn unknown_params_inputs_and_overrides() {
     expect_error(
         "stages:\n  a: {run: teststage, params: {valeu: 1}}\n",
         &[],
-        "stage 'a' (urbangs-teststage) has no parameter 'valeu'; it accepts: blocks, fail_attempts, fail_if, skip_output, sleep_ms, started, value, wait_for",
+        "stage 'a' (urbangs-teststage) has no parameter 'valeu'; it accepts: blocks, fail_attempts, fail_if, metrics_json, skip_output, sleep_ms, started, value, wait_for",
     );
     expect_error(
         "stages:\n  a: {run: teststage, params: {sleep_ms: soon}}\n",

@@ -302,12 +302,15 @@ mod tests {
     #[test]
     fn a_facing_quad_covers_its_projection_at_full_light() {
         let img = render_mesh(&quad(0.0, [1.0, 0.5, 0.0]), &camera(), [0.0; 3]);
-        // The quad spans ±1 at distance 5: ±6.4 px around the centre.
+        // The quad spans ±1 at distance 5: ±6.4 px around the centre, so the
+        // pixel centres 10.5..=21.5 on each axis, 12 × 12 of them.
         let covered = img.data.chunks_exact(3).filter(|p| p[0] > 0.0).count();
-        assert!((150..=200).contains(&covered), "covered {covered}");
+        assert_eq!(covered, 144);
         let c = img.pixel(16, 16);
+        // Nearly full light (the head light is not exactly along this
+        // pixel's ray), hue unchanged.
         assert!(
-            (c[0] - 1.0).abs() < 1e-3 && (c[1] - 0.5).abs() < 1e-3,
+            c[0] > 0.99 && c[0] <= 1.0 && (c[1] / c[0] - 0.5).abs() < 1e-4,
             "{c:?}"
         );
         assert_eq!(img.pixel(0, 0), &[0.0, 0.0, 0.0]);

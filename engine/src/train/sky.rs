@@ -306,17 +306,20 @@ mod tests {
         assert!((g.sh[2] * SH_C0 + 0.5 - 0.9).abs() < 1e-5);
         let s = g.scale(0);
         assert!(s[2] < 0.02 * s[0]);
-        // Rendered from the first view, the sky half is blue and nearly opaque.
+        // Rendered from the first view, the sky half has the sky's colour
+        // (un-premultiplied) and most of its coverage: overlapping discs of
+        // opacity 0.5 reach ≈ 0.75 before training raises their opacity.
         let (out, _) = CpuRasterizer
             .forward(&g, &views[0].camera, &RenderOptions::default())
             .unwrap();
         let (w, h) = (48, 32);
         let px = out.rgb.pixel(w / 2, h / 4);
+        let a = out.alpha.pixel(w / 2, h / 4)[0];
+        assert!(a > 0.6, "coverage {a}");
         assert!(
-            (px[2] - 0.9).abs() < 0.1 && (px[0] - 0.3).abs() < 0.1,
-            "{px:?}"
+            (px[2] / a - 0.9).abs() < 0.1 && (px[0] / a - 0.3).abs() < 0.1,
+            "{px:?} at coverage {a}"
         );
-        assert!(out.alpha.pixel(w / 2, h / 4)[0] > 0.9);
         // Without priors every direction the views see is kept.
         let all: Vec<_> = views
             .iter()
