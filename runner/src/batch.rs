@@ -679,12 +679,15 @@ pub fn run_batch(
     })
 }
 
+/// What a job cost where it executed: wall seconds, peak RSS (KiB), run id.
+type ExecutedCost = (Option<f64>, Option<u64>, String);
+
 /// Charges every job of every entry what it cost in the run that executed
 /// its key (the latest such run).
 fn fill_costs(ws: &Workspace, results: &mut [EntryResult]) {
     let records = RunRecord::load_all(&ws.runs());
-    let mut executed: HashMap<(String, String), (Option<f64>, Option<u64>, String)> =
-        HashMap::new();
+    // Keyed by (stage, cache key).
+    let mut executed: HashMap<(String, String), ExecutedCost> = HashMap::new();
     for rec in &records {
         for j in &rec.jobs {
             if let (JobState::Executed, Some(k)) = (j.state, &j.key) {

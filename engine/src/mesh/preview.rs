@@ -232,8 +232,8 @@ pub fn simplify(mesh: &TriangleMesh, max_triangles: usize) -> TriangleMesh {
                 let c = if coloured { mesh.colors[i] } else { GREY };
                 let s = &mut sums[id];
                 s.0 += v;
-                for k in 0..3 {
-                    s.1[k] += c[k] as f64;
+                for (sum, ch) in s.1.iter_mut().zip(c) {
+                    *sum += ch as f64;
                 }
                 s.2 += 1;
                 id as u32
