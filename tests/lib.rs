@@ -38,12 +38,18 @@ pub mod analytic;
 /// Path of a stage executable (`urbangs-synth`, ...), building all stage
 /// binaries on first use: `cargo test` builds the test targets of the tests
 /// package, not the binaries of the stages package.
+///
+/// The build selects the whole workspace, as `cargo test --workspace` does:
+/// Cargo unifies dependency features over the selected packages, so
+/// `-p urbangs-stages` alone would resolve e.g. clap without the runner's
+/// `env` feature and compile the engine and every dependency a second
+/// time (a fresh CI machine paid minutes for it).
 pub fn stage_bin(name: &str) -> PathBuf {
     static BUILT: std::sync::OnceLock<()> = std::sync::OnceLock::new();
     BUILT.get_or_init(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = std::process::Command::new(cargo);
-        cmd.args(["build", "-q", "-p", "urbangs-stages", "--bins"])
+        cmd.args(["build", "-q", "--workspace", "--bins"])
             .current_dir(workspace_root());
         if bin_dir().ends_with("release") {
             cmd.arg("--release");
