@@ -47,7 +47,7 @@ stages:
     inputs: {scene: import, priors: priors}
     # 30k iterations is the paper's schedule; the CPU default keeps the
     # synthetic city's run in minutes (the schedules scale with the count).
-    params: {mode: coarse, iterations: 3000}
+    params: {mode: coarse, iterations: 3000, backend: "${engine.backend}"}
 
   sagp:
     run: sagp
@@ -64,7 +64,7 @@ stages:
     run: train
     foreach: partition.blocks
     inputs: {scene: import, priors: priors, model: sagp, plan: partition}
-    params: {mode: refine, iterations: 1500}
+    params: {mode: refine, iterations: 1500, backend: "${engine.backend}"}
     resources: {gpus: 1}
 
   # `blocks` receives every refined block, in block order; `coarse` fills

@@ -21,13 +21,14 @@ use urbangs_engine::gaussians::Gaussians;
 use urbangs_engine::image::ImageF32;
 use urbangs_engine::loss::inverse_depth::Confidence;
 use urbangs_engine::loss::ssim::{SsimConvention, ssim};
-use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
+use urbangs_engine::raster::{Rasterizer, RenderOptions};
 use urbangs_engine::sagp::hook::ScorePruner;
 use urbangs_engine::sagp::{PruneMethod, PruneRule};
 use urbangs_engine::train::init;
 use urbangs_engine::train::sky::{self, SkyLayout, SkySphere};
 use urbangs_engine::train::trainer::{TrainConfig, TrainView, Trainer};
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
+use urbangs_wgpu::{AnyRasterizer, Backend};
 
 #[derive(clap::Args, Serialize, Deserialize, Clone, Debug)]
 struct TrainParams {
@@ -147,6 +148,9 @@ struct TrainParams {
     /// Test-view PSNR in the progress every this many iterations (0: only at the end)
     #[arg(long, default_value_t = 0)]
     test_every: u64,
+    /// Engine: cpu, wgpu or auto (wgpu on a real GPU, else cpu); the pipeline passes ${engine.backend}
+    #[arg(long, default_value = "cpu")]
+    backend: String,
     /// refine: block index when not given by the fan-out item
     #[arg(long)]
     block: Option<usize>,
@@ -304,7 +308,12 @@ fn load_views(
 }
 
 /// Mean PSNR and SSIM (3DGS convention) of `model` over `views`.
-fn evaluate(model: &Gaussians, views: &[TrainView], bg: [f32; 3]) -> anyhow::Result<(f64, f64)> {
+fn evaluate<R: Rasterizer>(
+    raster: &R,
+    model: &Gaussians,
+    views: &[TrainView],
+    bg: [f32; 3],
+) -> anyhow::Result<(f64, f64)> {
     if views.is_empty() {
         return Ok((f64::NAN, f64::NAN));
     }
@@ -314,7 +323,7 @@ fn evaluate(model: &Gaussians, views: &[TrainView], bg: [f32; 3]) -> anyhow::Res
     };
     let (mut psnr, mut s) = (0.0, 0.0);
     for v in views {
-        let (mut out, _) = CpuRasterizer.forward(model, &v.camera, &opts)?;
+        let (mut out, _) = raster.forward(model, &v.camera, &opts)?;
         out.rgb.data.iter_mut().for_each(|x| *x = x.clamp(0.0, 1.0));
         let mse = out
             .rgb
@@ -387,6 +396,9 @@ impl Stage for Train {
             "refine" => true,
             other => bail!("unknown mode '{other}'; use coarse or refine"),
         };
+        let backend: Backend = p.backend.parse().map_err(anyhow::Error::msg)?;
+        let raster = AnyRasterizer::open(backend, ctx.device()).map_err(anyhow::Error::msg)?;
+        ctx.events.info(format!("engine: {}", raster.describe()));
         let scene_dir = ctx.input("scene")?.to_owned();
         let scene = Scene::read(&scene_dir)
             .with_context(|| format!("reading the scene artifact {}", scene_dir.display()))?;
@@ -559,7 +571,7 @@ impl Stage for Train {
         let abort_at = abort_at();
         let mut window = (Instant::now(), trainer.iteration);
         while !trainer.done() {
-            let r = trainer.step(&CpuRasterizer, &train, &mut scorer)?;
+            let r = trainer.step(&raster, &train, &mut scorer)?;
             let active = r.active.describe();
             match active_seen.iter_mut().find(|(a, _)| *a == active) {
                 Some((_, n)) => *n += 1,
@@ -600,7 +612,7 @@ impl Stage for Train {
                 ];
                 let psnr;
                 if p.test_every > 0 && r.iteration % p.test_every == 0 && !test.is_empty() {
-                    psnr = evaluate(&trainer.model, &test, cfg.background)?.0;
+                    psnr = evaluate(&raster, &trainer.model, &test, cfg.background)?.0;
                     metrics.push(("test_psnr", psnr));
                 }
                 ctx.events
@@ -642,10 +654,11 @@ impl Stage for Train {
             }
             None => trainer.owned_model(),
         };
-        let (test_psnr, test_ssim) = evaluate(&trainer.model, &test, cfg.background)?;
+        let (test_psnr, test_ssim) = evaluate(&raster, &trainer.model, &test, cfg.background)?;
         let wall = started.elapsed().as_secs_f64();
         let info = json!({
             "mode": p.mode,
+            "engine": raster.describe(),
             "iterations": cfg.iterations,
             "block": block.as_ref().map(|b| b.1),
             "test_psnr": test_psnr,
