@@ -10,15 +10,8 @@
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::Instant;
-
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use urbangs_engine::camera::Camera;
-use urbangs_engine::gaussians::Gaussians;
-use urbangs_engine::image::ImageF32;
-use urbangs_engine::raster::scenes::{bench_camera as camera, door_scene, frustum_scene};
-use urbangs_engine::raster::{CpuRasterizer, OutputGrads, Rasterizer, RenderOptions};
+use urbangs_engine::bench::{Workload, random_output_grads, time_forward_backward, workloads};
+use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
 
 struct Counting;
 static CURRENT: AtomicUsize = AtomicUsize::new(0);
@@ -42,71 +35,27 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static ALLOC: Counting = Counting;
 
-/// CPU time of the whole process (all threads), seconds: wall-clock times
-/// on a shared machine mostly measure the neighbours.
-fn cpu_seconds() -> f64 {
-    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: getrusage writes into the struct we own.
-    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
-    let t = |v: libc::timeval| v.tv_sec as f64 + v.tv_usec as f64 * 1e-6;
-    t(u.ru_utime) + t(u.ru_stime)
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    v[v.len() / 2]
-}
-
-fn run(name: &str, g: &Gaussians, cam: &Camera, reps: usize) {
-    let r = CpuRasterizer;
-    let opts = RenderOptions::default();
-    let (w, h) = (
-        cam.intrinsics.width as usize,
-        cam.intrinsics.height as usize,
-    );
-    let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let mut img = |c: usize| {
-        ImageF32::from_vec(
-            w,
-            h,
-            c,
-            (0..w * h * c)
-                .map(|_| rng.random_range(-1.0..1.0))
-                .collect(),
-        )
-    };
-    let grads = OutputGrads {
-        rgb: Some(img(3)),
-        alpha: Some(img(1)),
-        depth: Some(img(1)),
-        normal: Some(img(3)),
-    };
-    // Warm-up, and the peak heap of one forward + backward.
+fn run(work: &Workload, reps: usize) {
+    let (g, cam) = (&work.gaussians, &work.camera);
+    let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
+    let grads = random_output_grads(cam, 1);
+    // The peak heap of one forward + backward (the timing loop's warm-up
+    // pass comes after, so it is not counted twice).
     let base = CURRENT.load(Ordering::Relaxed);
     PEAK.store(base, Ordering::Relaxed);
-    let (out, ctx) = r.forward(g, cam, &opts).unwrap();
-    let gg = r.backward(g, &ctx, &grads).unwrap();
+    let opts = RenderOptions::default();
+    let (out, ctx) = CpuRasterizer.forward(g, cam, &opts).unwrap();
+    let gg = CpuRasterizer.backward(g, &ctx, &grads).unwrap();
     let peak_mb = (PEAK.load(Ordering::Relaxed) - base) as f64 / 1e6;
     let pairs = ctx.pixel_pairs();
     let intersections = ctx.intersections();
     drop((out, ctx, gg));
-    let (mut tf, mut tb, mut cf, mut cb) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for _ in 0..reps {
-        let (c0, t0) = (cpu_seconds(), Instant::now());
-        let (out, ctx) = r.forward(g, cam, &opts).unwrap();
-        let (c1, t1) = (cpu_seconds(), Instant::now());
-        let gg = r.backward(g, &ctx, &grads).unwrap();
-        let (c2, t2) = (cpu_seconds(), Instant::now());
-        std::hint::black_box((&out, &gg));
-        tf.push((t1 - t0).as_secs_f64() * 1e3);
-        tb.push((t2 - t1).as_secs_f64() * 1e3);
-        cf.push((c1 - c0) * 1e3);
-        cb.push((c2 - c1) * 1e3);
-    }
-    let (f, b) = (median(tf), median(tb));
-    let (cf, cb) = (median(cf), median(cb));
+    let t = time_forward_backward(&CpuRasterizer, work, &grads, reps).unwrap();
+    let (f, b) = (t.forward_ms, t.backward_ms);
+    let (cf, cb) = (t.forward_cpu_ms, t.backward_cpu_ms);
     println!(
-        "| {name:<20} | {:>9} | {:>9} | {:>10} | {f:>8.1} | {b:>8.1} | {:>8.1} | {cf:>8.1} | {cb:>8.1} | {:>7.0} | {peak_mb:>8.1} |",
+        "| {:<20} | {:>9} | {:>9} | {:>10} | {f:>8.1} | {b:>8.1} | {:>8.1} | {cf:>8.1} | {cb:>8.1} | {:>7.0} | {peak_mb:>8.1} |",
+        work.name,
         g.len(),
         format!("{w}x{h}"),
         intersections,
@@ -130,33 +79,7 @@ fn main() {
     println!(
         "|----------------------|-----------|-----------|------------|----------|----------|----------|----------|----------|---------|----------|"
     );
-    let want = |n: &str| filter.as_deref().is_none_or(|f| n.contains(f));
-    for (n, name) in [
-        (11_384, "lund_door-like 11k"),
-        (40_000, "lund_door-like 40k"),
-    ] {
-        if want(name) {
-            let (g, cam) = door_scene(n, 3);
-            run(name, &g, &cam, reps);
-        }
-    }
-    for (n, w, h) in [
-        (200_000, 320, 240),
-        (100_000, 320, 240),
-        (100_000, 1280, 720),
-        (1_000_000, 320, 240),
-        (1_000_000, 1280, 720),
-    ] {
-        let name = format!("frustum {}k", n / 1000);
-        if want(&name) {
-            let cam = camera(w, h, w as f64 * 0.8);
-            let g = frustum_scene(n, &cam, 7);
-            run(
-                &name,
-                &g,
-                &cam,
-                if n >= 1_000_000 { reps.min(3) } else { reps },
-            );
-        }
+    for work in workloads(filter.as_deref()) {
+        run(&work, reps);
     }
 }

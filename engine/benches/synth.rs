@@ -10,16 +10,8 @@
 
 use std::time::Instant;
 
+use urbangs_engine::bench::cpu_seconds;
 use urbangs_engine::synth::{Preset, Synth, SynthConfig};
-
-/// User + system CPU seconds of this process so far.
-fn cpu_seconds() -> f64 {
-    // SAFETY: getrusage only writes into the struct we pass.
-    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
-    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
-    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
-    tv(u.ru_utime) + tv(u.ru_stime)
-}
 
 fn timed<T>(label: &str, total: &mut (f64, f64), f: impl FnOnce() -> T) -> T {
     let (w0, c0) = (Instant::now(), cpu_seconds());

@@ -10,6 +10,7 @@
 //!   ([`gaussians::Gaussians`]);
 //! * images are row-major, channel-interleaved `f32` ([`image::ImageF32`]).
 
+pub mod bench;
 pub mod camera;
 pub mod densify;
 pub mod gaussians;
