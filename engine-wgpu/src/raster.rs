@@ -12,11 +12,10 @@
 use urbangs_engine::camera::Camera;
 use urbangs_engine::gaussians::Gaussians;
 use urbangs_engine::image::ImageF32;
-use urbangs_engine::raster::cpu::check_shape;
 use urbangs_engine::raster::project::CameraF32;
 use urbangs_engine::raster::{
     GaussianGrads, GaussianStats, OutputGrads, RasterError, Rasterizer, RenderOptions,
-    RenderOutputs, TILE, check_inputs,
+    RenderOutputs, TILE, check_backward_inputs, check_inputs,
 };
 
 use crate::device::GpuDevice;
@@ -394,17 +393,8 @@ impl Rasterizer for WgpuRasterizer {
         ctx: &WgpuContext,
         grads: &OutputGrads,
     ) -> Result<GaussianGrads, RasterError> {
-        if gaussians.len() != ctx.n {
-            return Err(RasterError::ModelChanged {
-                got: gaussians.len(),
-                want: ctx.n,
-            });
-        }
         let (w, h) = (ctx.width, ctx.height);
-        check_shape("rgb", grads.rgb.as_ref(), w, h, 3)?;
-        check_shape("alpha", grads.alpha.as_ref(), w, h, 1)?;
-        check_shape("depth", grads.depth.as_ref(), w, h, 1)?;
-        check_shape("normal", grads.normal.as_ref(), w, h, 3)?;
+        check_backward_inputs(gaussians, ctx.n, w, h, grads)?;
         let dev = &self.dev;
         // Upstream gradients per pixel: (rgb, alpha), (depth, normal).
         let mut gin = vec![0.0f32; 8 * w * h];

@@ -12,7 +12,7 @@ use super::project::{
 };
 use super::{
     GaussianGrads, GaussianStats, OutputGrads, RasterError, Rasterizer, RenderOptions,
-    RenderOutputs, TILE, TILE_PIXELS,
+    RenderOutputs, TILE, TILE_PIXELS, check_backward_inputs,
 };
 use crate::camera::Camera;
 use crate::gaussians::Gaussians;
@@ -130,17 +130,8 @@ impl Rasterizer for CpuRasterizer {
         ctx: &CpuContext,
         grads: &OutputGrads,
     ) -> Result<GaussianGrads, RasterError> {
-        if gaussians.len() != ctx.gaussians {
-            return Err(RasterError::ModelChanged {
-                got: gaussians.len(),
-                want: ctx.gaussians,
-            });
-        }
         let (w, h) = (ctx.grid.width, ctx.grid.height);
-        check_shape("rgb", grads.rgb.as_ref(), w, h, 3)?;
-        check_shape("alpha", grads.alpha.as_ref(), w, h, 1)?;
-        check_shape("depth", grads.depth.as_ref(), w, h, 1)?;
-        check_shape("normal", grads.normal.as_ref(), w, h, 3)?;
+        check_backward_inputs(gaussians, ctx.gaussians, w, h, grads)?;
 
         let bins = &ctx.bins;
         let mut entry_grads = vec![ProjectedGrad::default(); bins.entries.len()];

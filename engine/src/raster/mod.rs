@@ -208,6 +208,30 @@ pub fn check_inputs(
     Ok(sh_degree)
 }
 
+/// Checks a backward pass's inputs as every engine must: the model still
+/// has the `forward_len` Gaussians the forward pass rendered (densification
+/// between the two passes is a caller bug the context cannot survive), and
+/// every upstream gradient has the `width × height` shape of the render.
+pub fn check_backward_inputs(
+    gaussians: &Gaussians,
+    forward_len: usize,
+    width: usize,
+    height: usize,
+    grads: &OutputGrads,
+) -> Result<(), RasterError> {
+    if gaussians.len() != forward_len {
+        return Err(RasterError::ModelChanged {
+            got: gaussians.len(),
+            want: forward_len,
+        });
+    }
+    let (w, h) = (width, height);
+    cpu::check_shape("rgb", grads.rgb.as_ref(), w, h, 3)?;
+    cpu::check_shape("alpha", grads.alpha.as_ref(), w, h, 1)?;
+    cpu::check_shape("depth", grads.depth.as_ref(), w, h, 1)?;
+    cpu::check_shape("normal", grads.normal.as_ref(), w, h, 3)
+}
+
 /// A differentiable Gaussian rasteriser. The context carries whatever the
 /// backward pass needs (for the CPU engine: projected Gaussians, tile
 /// lists and per-pixel final state).
