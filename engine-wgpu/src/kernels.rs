@@ -9,6 +9,8 @@ use crate::device::GpuDevice;
 
 const COMMON: &str = include_str!("shaders/common.wgsl");
 const SH: &str = include_str!("shaders/sh.wgsl");
+/// The projection prologue of `project.wgsl` and `project_bwd.wgsl`.
+const FOOTPRINT: &str = include_str!("shaders/footprint.wgsl");
 
 /// Binding kinds, in binding order.
 #[derive(Clone, Copy)]
@@ -167,11 +169,12 @@ impl Kernels {
         use B::*;
         let native = dev.float32_atomics;
         let src = |file: &str| expand_atomics(&format!("{COMMON}\n{SH}\n{file}"), native);
-        let project = src(include_str!("shaders/project.wgsl"));
+        let with_footprint = |file: &str| src(&format!("{FOOTPRINT}\n{file}"));
+        let project = with_footprint(include_str!("shaders/project.wgsl"));
         let bin = src(include_str!("shaders/bin.wgsl"));
         let fwd = src(include_str!("shaders/raster_fwd.wgsl"));
         let bwd = src(include_str!("shaders/raster_bwd.wgsl"));
-        let pbwd = src(include_str!("shaders/project_bwd.wgsl"));
+        let pbwd = with_footprint(include_str!("shaders/project_bwd.wgsl"));
         let scan = include_str!("shaders/scan.wgsl");
         let radix = include_str!("shaders/radix.wgsl");
         let bin_binds = [

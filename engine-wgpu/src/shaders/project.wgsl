@@ -16,21 +16,6 @@
 @group(0) @binding(7) var<storage, read_write> order: array<u32>;
 @group(0) @binding(8) var<storage, read_write> touched: array<u32>;
 
-fn rotation(w: f32, x: f32, y: f32, z: f32) -> mat3x3<f32> {
-    return mat3x3<f32>(
-        vec3<f32>(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
-        vec3<f32>(2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)),
-        vec3<f32>(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)),
-    );
-}
-
-fn smallest_axis(ls: vec3<f32>) -> u32 {
-    var k = 0u;
-    if ls.y < ls[k] { k = 1u; }
-    if ls.z < ls[k] { k = 2u; }
-    return k;
-}
-
 fn sh_color(i: u32, dir_unnorm: vec3<f32>) -> vec3<f32> {
     let l = max(sqrt(dir_unnorm.x * dir_unnorm.x + dir_unnorm.y * dir_unnorm.y + dir_unnorm.z * dir_unnorm.z), 1e-12);
     let d = dir_unnorm / l;
@@ -52,41 +37,27 @@ fn project(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
     let i = group_index(wid, nwg) * 256u + lid;
     if i >= chunk.len { return; }
     let g = chunk.base + i;
-    let c = chunk.len;
     order[g] = g;
     depth_keys[g] = 0xffffffffu;
     touched[g] = 0u;
     radii[g] = 0.0;
     let near = cam.trans_near.w;
-    let mean = vec3<f32>(params[3u * i], params[3u * i + 1u], params[3u * i + 2u]);
-    let rot = cam_rot();
-    let p = rot * mean + cam.trans_near.xyz;
+    let f = footprint(i);
+    let mean = f.mean;
+    let p = f.p;
     if !(p.z >= near) { return; }
-    let opacity = 1.0 / (1.0 + exp(-params[10u * c + i]));
+    let opacity = f.opacity;
     let sigma_max = log(opacity / ALPHA_MIN);
     if !(sigma_max > 0.0) { return; }
-    let q = vec4<f32>(params[6u * c + 4u * i], params[6u * c + 4u * i + 1u],
-                      params[6u * c + 4u * i + 2u], params[6u * c + 4u * i + 3u]);
-    let qn = sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w);
-    if !(qn > 0.0) { return; }
-    let r = rotation(q.x / qn, q.y / qn, q.z / qn, q.w / qn);
-    let ls = vec3<f32>(params[3u * c + 3u * i], params[3u * c + 3u * i + 1u], params[3u * c + 3u * i + 2u]);
-    let s = exp(ls);
-    let wr = rot * r;
-    let m = mat3x3<f32>(wr[0] * s.x, wr[1] * s.y, wr[2] * s.z);
+    if !(f.qn > 0.0) { return; }
+    let ls = f.ls;
+    let wr = f.wr;
     let fx = cam.intr.x;
     let fy = cam.intr.y;
-    let ux = clamp(p.x / p.z, -cam.lims.x, cam.lims.y);
-    let uy = clamp(p.y / p.z, -cam.lims.z, cam.lims.w);
-    let j0 = vec3<f32>(fx / p.z, 0.0, -fx * ux / p.z);
-    let j1 = vec3<f32>(0.0, fy / p.z, -fy * uy / p.z);
-    let mt = transpose(m);
-    let t0 = mt * j0;
-    let t1 = mt * j1;
-    let sa = dot(t0, t0) + DILATION;
-    let sb = dot(t0, t1);
-    let sc = dot(t1, t1) + DILATION;
-    let det = sa * sc - sb * sb;
+    let sa = f.sa;
+    let sb = f.sb;
+    let sc = f.sc;
+    let det = f.det;
     if !(det > 0.0) { return; }
     let conic = vec3<f32>(sc / det, -sb / det, sa / det);
     let mean2d = vec2<f32>(fx * p.x / p.z + cam.intr.z, fy * p.y / p.z + cam.intr.w);

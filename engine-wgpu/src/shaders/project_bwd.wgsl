@@ -12,14 +12,6 @@
 @group(0) @binding(4) var<storage, read> pgrad: array<f32>;
 @group(0) @binding(5) var<storage, read_write> grad_out: array<f32>;
 
-fn rotation(w: f32, x: f32, y: f32, z: f32) -> mat3x3<f32> {
-    return mat3x3<f32>(
-        vec3<f32>(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
-        vec3<f32>(2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)),
-        vec3<f32>(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)),
-    );
-}
-
 // ∂L/∂(w, x, y, z) given ∂L/∂R, g[c][r] = ∂L/∂R[r][c].
 fn rotation_backward(q: vec4<f32>, g: mat3x3<f32>) -> vec4<f32> {
     let w = q.x; let x = q.y; let y = q.z; let z = q.w;
@@ -35,13 +27,6 @@ fn rotation_backward(q: vec4<f32>, g: mat3x3<f32>) -> vec4<f32> {
 
 fn outer(a: vec3<f32>, b: vec3<f32>) -> mat3x3<f32> {
     return mat3x3<f32>(a * b.x, a * b.y, a * b.z);
-}
-
-fn smallest_axis(ls: vec3<f32>) -> u32 {
-    var k = 0u;
-    if ls.y < ls[k] { k = 1u; }
-    if ls.z < ls[k] { k = 2u; }
-    return k;
 }
 
 @compute @workgroup_size(256)
@@ -70,35 +55,33 @@ fn project_bwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     let pg_depth_z = pgrad[pb + 10u];
     let pg_normal = vec3<f32>(pgrad[pb + 11u], pgrad[pb + 12u], pgrad[pb + 13u]);
 
-    let mean = vec3<f32>(params[3u * i], params[3u * i + 1u], params[3u * i + 2u]);
+    let f = footprint(i);
+    let mean = f.mean;
     let rot = cam_rot();
-    let p = rot * mean + cam.trans_near.xyz;
-    let opacity = 1.0 / (1.0 + exp(-params[10u * c + i]));
-    let q = vec4<f32>(params[6u * c + 4u * i], params[6u * c + 4u * i + 1u],
-                      params[6u * c + 4u * i + 2u], params[6u * c + 4u * i + 3u]);
-    let qn = sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w);
-    let qh = q / qn;
-    let r = rotation(qh.x, qh.y, qh.z, qh.w);
-    let ls = vec3<f32>(params[3u * c + 3u * i], params[3u * c + 3u * i + 1u], params[3u * c + 3u * i + 2u]);
-    let s = exp(ls);
-    let wr = rot * r;
-    let m = mat3x3<f32>(wr[0] * s.x, wr[1] * s.y, wr[2] * s.z);
+    let p = f.p;
+    let opacity = f.opacity;
+    let qn = f.qn;
+    let qh = f.qh;
+    let r = f.r;
+    let ls = f.ls;
+    let s = f.s;
+    let wr = f.wr;
+    let m = f.m;
     let fx = cam.intr.x;
     let fy = cam.intr.y;
     let z = p.z;
-    let ux = clamp(p.x / z, -cam.lims.x, cam.lims.y);
-    let uy = clamp(p.y / z, -cam.lims.z, cam.lims.w);
+    let ux = f.ux;
+    let uy = f.uy;
     let clamped_x = ux != p.x / z;
     let clamped_y = uy != p.y / z;
-    let j0 = vec3<f32>(fx / z, 0.0, -fx * ux / z);
-    let j1 = vec3<f32>(0.0, fy / z, -fy * uy / z);
-    let mt = transpose(m);
-    let t0 = mt * j0;
-    let t1 = mt * j1;
-    let sa = dot(t0, t0) + DILATION;
-    let sb = dot(t0, t1);
-    let sc = dot(t1, t1) + DILATION;
-    let det = sa * sc - sb * sb;
+    let j0 = f.j0;
+    let j1 = f.j1;
+    let t0 = f.t0;
+    let t1 = f.t1;
+    let sa = f.sa;
+    let sb = f.sb;
+    let sc = f.sc;
+    let det = f.det;
     let qa = sc / det;
     let qb = -sb / det;
     let qc = sa / det;
