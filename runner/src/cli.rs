@@ -14,7 +14,7 @@ use std::process::{Command, ExitCode};
 use clap::{Args, Parser, Subcommand};
 
 use crate::dag::{self, Format};
-use crate::executor::{Capacity, LocalExecutor, SlurmExecutor};
+use crate::executor::{Capacity, Executor, LocalExecutor, SlurmExecutor};
 use crate::gc;
 use crate::pipeline::{Override, Pipeline};
 use crate::plan::Model;
@@ -24,7 +24,7 @@ use crate::run::{self, RunOptions};
 use crate::signals;
 use crate::stageinfo::{self, StageInfos};
 use crate::status;
-use crate::workspace::Workspace;
+use crate::workspace::{Workspace, WorkspaceLock};
 
 const SUBCOMMANDS: &[&str] = &["run", "batch", "status", "dag", "gc", "report", "help"];
 /// Flags that only a stage executable takes: `urbangs report --out DIR`
@@ -123,6 +123,13 @@ struct RunArgs {
     /// Show what would run, run nothing.
     #[arg(long)]
     dry_run: bool,
+    #[command(flatten)]
+    exec: ExecArgs,
+}
+
+/// Where jobs run and how many at once (`run` and `batch`).
+#[derive(Args)]
+struct ExecArgs {
     /// Jobs running at once (default: number of CPUs).
     #[arg(long, short = 'j')]
     jobs: Option<usize>,
@@ -131,6 +138,18 @@ struct RunArgs {
     gpus: Option<usize>,
     #[arg(long, value_enum, default_value_t = ExecutorKind::Local)]
     executor: ExecutorKind,
+}
+
+impl ExecArgs {
+    /// A fresh executor of the requested kind.
+    fn executor(&self) -> anyhow::Result<Box<dyn Executor>> {
+        Ok(match self.executor {
+            ExecutorKind::Local => {
+                Box::new(LocalExecutor::new(Capacity::detect(self.jobs, self.gpus)))
+            }
+            ExecutorKind::Slurm => Box::new(SlurmExecutor::new(self.jobs)?),
+        })
+    }
 }
 
 #[derive(Args)]
@@ -155,14 +174,9 @@ struct BatchArgs {
     /// Show what each entry would run, run nothing.
     #[arg(long)]
     dry_run: bool,
-    /// Jobs running at once within an entry (default: number of CPUs).
-    #[arg(long, short = 'j')]
-    jobs: Option<usize>,
-    /// GPU slots the local executor hands out (default 1).
-    #[arg(long, env = "URBANGS_GPUS")]
-    gpus: Option<usize>,
-    #[arg(long, value_enum, default_value_t = ExecutorKind::Local)]
-    executor: ExecutorKind,
+    /// `--jobs` counts jobs within an entry (entries run one after another).
+    #[command(flatten)]
+    exec: ExecArgs,
 }
 
 /// A failure with its exit code.
@@ -399,9 +413,11 @@ fn report_cmd(workspace: &Path, extra_set: Vec<String>) -> Result<ExitCode, Fail
             from: None,
             force: vec![id.clone()],
             dry_run: false,
-            jobs: replay.jobs,
-            gpus: replay.gpus,
-            executor: ExecutorKind::Local,
+            // The report runs here even when the replayed run used Slurm.
+            exec: ExecArgs {
+                executor: ExecutorKind::Local,
+                ..replay.exec
+            },
         },
         &argv,
     )?;
@@ -438,22 +454,9 @@ fn batch_cmd(a: BatchArgs, argv: &[String]) -> Result<ExitCode, Fail> {
         config(batch::dry_run(&b, &opts))?;
         return Ok(ExitCode::SUCCESS);
     }
-    let _lock = opts.workspace.lock().map_err(|e| Fail(3, e))?;
     let mut progress = Progress::new();
-    let swept = opts.workspace.sweep_partials().map_err(|e| Fail(1, e))?;
-    if swept > 0 {
-        progress.line(&format!(
-            "removed {swept} unfinished output(s) left by an interrupted run"
-        ));
-    }
-    signals::install();
-    let (jobs, gpus, kind) = (a.jobs, a.gpus, a.executor);
-    let mut make_exec = || -> anyhow::Result<Box<dyn crate::executor::Executor>> {
-        Ok(match kind {
-            ExecutorKind::Local => Box::new(LocalExecutor::new(Capacity::detect(jobs, gpus))),
-            ExecutorKind::Slurm => Box::new(SlurmExecutor::new(jobs)?),
-        })
-    };
+    let _lock = begin(&opts.workspace, &mut progress)?;
+    let mut make_exec = || a.exec.executor();
     let outcome =
         batch::run_batch(&b, &opts, &mut make_exec, &mut progress).map_err(|e| Fail(1, e))?;
     if outcome.interrupted {
@@ -501,36 +504,20 @@ fn run_cmd(a: RunArgs, argv: &[String]) -> Result<ExitCode, Fail> {
         println!("dry run: {n} job(s) or stage(s) would run");
         return Ok(ExitCode::SUCCESS);
     }
-    let _lock = ws.lock().map_err(|e| Fail(3, e))?;
-    let swept = ws.sweep_partials().map_err(|e| Fail(1, e))?;
     let mut progress = Progress::new();
-    if swept > 0 {
-        progress.line(&format!(
-            "removed {swept} unfinished output(s) left by an interrupted run"
-        ));
-    }
-    signals::install();
+    let _lock = begin(&ws, &mut progress)?;
     let opts = RunOptions {
         needed,
         forced,
         args: argv.to_vec(),
         batch: None,
     };
-    let outcome = match a.executor {
-        ExecutorKind::Local => {
-            let mut exec = LocalExecutor::new(Capacity::detect(a.jobs, a.gpus));
-            let outcome = run::run(&model, &opts, &mut exec, &mut progress);
-            for note in &exec.notes {
-                eprintln!("note: {note}");
-            }
-            outcome
-        }
-        ExecutorKind::Slurm => {
-            let mut exec = config(SlurmExecutor::new(a.jobs))?;
-            run::run(&model, &opts, &mut exec, &mut progress)
-        }
+    let mut exec = config(a.exec.executor())?;
+    let outcome = run::run(&model, &opts, exec.as_mut(), &mut progress);
+    for note in exec.notes() {
+        eprintln!("note: {note}");
     }
-    .map_err(|e| Fail(1, e))?;
+    let outcome = outcome.map_err(|e| Fail(1, e))?;
     Ok(match outcome.status {
         RunStatus::Ok => ExitCode::SUCCESS,
         RunStatus::Interrupted => ExitCode::from(130),
@@ -542,6 +529,21 @@ fn run_cmd(a: RunArgs, argv: &[String]) -> Result<ExitCode, Fail> {
             ExitCode::from(1)
         }
     })
+}
+
+/// What `run` and `batch` do before the first job: lock the workspace
+/// (exit 3 when another run holds it), remove the unfinished outputs an
+/// interrupted run left, and install the Ctrl-C handlers.
+fn begin(ws: &Workspace, progress: &mut Progress) -> Result<WorkspaceLock, Fail> {
+    let lock = ws.lock().map_err(|e| Fail(3, e))?;
+    let swept = ws.sweep_partials().map_err(|e| Fail(1, e))?;
+    if swept > 0 {
+        progress.line(&format!(
+            "removed {swept} unfinished output(s) left by an interrupted run"
+        ));
+    }
+    signals::install();
+    Ok(lock)
 }
 
 /// `urbangs <stage> ARGS` → `urbangs-<stage> ARGS`.

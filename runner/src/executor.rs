@@ -85,6 +85,11 @@ pub trait Executor {
     fn running(&self) -> usize;
     /// Terminates every running job and waits for it; returns their results.
     fn cancel_all(&mut self) -> Vec<Finished>;
+    /// Things worth telling the user once the run is over (e.g. that jobs
+    /// were held back for memory).
+    fn notes(&self) -> &[String] {
+        &[]
+    }
 }
 
 /// Capacity of this machine as the local executor sees it.
@@ -203,6 +208,10 @@ impl LocalExecutor {
 }
 
 impl Executor for LocalExecutor {
+    fn notes(&self) -> &[String] {
+        &self.notes
+    }
+
     fn try_start(&mut self, mut launch: Launch) -> anyhow::Result<Option<Launch>> {
         let (threads, gpus, mem) = self.clamp(&launch.spec.stage, &launch.resources.clone());
         // Threads are accounted only when declared; an undeclared stage counts as one.
