@@ -1,21 +1,23 @@
 //! The trainer on the `tiny` synthetic city (built in memory from the
-//! engine, at half resolution so a run takes seconds): it fits the views, and
+//! engine, at half resolution so a run takes seconds, with the sky
+//! Gaussians the train stage adds in coarse mode): it fits the views, and
 //! the UrbanGS regulariser gives better geometry than RGB-only training of
 //! the same length (the paper's claim, measured against the exact depth).
 
 mod train_support;
 
-use urbangs_engine::densify::OpacityPruner;
+use urbangs_engine::densify::{BackgroundSphere, OpacityPruner};
 use urbangs_engine::raster::CpuRasterizer;
 use urbangs_engine::train::trainer::{TrainConfig, Trainer};
 use urbangs_engine::train::views::downscale;
 
 const ITERATIONS: u64 = 500;
 
-fn data() -> train_support::SynthData {
+fn data() -> (train_support::SynthData, BackgroundSphere) {
     let mut d = train_support::tiny(true);
     d.train = d.train.iter().map(|v| downscale(v, 2)).collect();
     d.test = d.test.iter().map(|v| downscale(v, 2)).collect();
+    let sky = train_support::add_sky(&mut d);
     // Exact depth at the centre of each 2×2 block (nearest sample).
     for (g, v) in d.test_depth.iter_mut().zip(&d.test) {
         let (w, h) = (v.image.width, v.image.height);
@@ -24,15 +26,16 @@ fn data() -> train_support::SynthData {
             .map(|p| full[((p / w) * 2) * (2 * w) + (p % w) * 2])
             .collect();
     }
-    d
+    (d, sky)
 }
 
-fn train(d: &train_support::SynthData, regularised: bool) -> Trainer {
+fn train(d: &train_support::SynthData, sky: BackgroundSphere, regularised: bool) -> Trainer {
     let mut cfg = TrainConfig {
         iterations: ITERATIONS,
         ..TrainConfig::default()
     };
-    cfg.densify.max_gaussians = 8000;
+    cfg.densify.max_gaussians = 8000 + d.init.len();
+    cfg.densify.background = Some(sky);
     if !regularised {
         cfg.loss.normal = 0.0;
         cfg.loss.dnormal = 0.0;
@@ -49,9 +52,9 @@ fn train(d: &train_support::SynthData, regularised: bool) -> Trainer {
 
 #[test]
 fn regulariser_fits_the_views_and_beats_rgb_only_geometry() {
-    let d = data();
-    let full = train(&d, true);
-    let rgb = train(&d, false);
+    let (d, sky) = data();
+    let full = train(&d, sky, true);
+    let rgb = train(&d, sky, false);
     let err_full = train_support::median_depth_error(&full, &d.test, &d.test_depth);
     let err_rgb = train_support::median_depth_error(&rgb, &d.test, &d.test_depth);
     let psnr = |t: &Trainer, v| train_support::mean_psnr(t, v);
@@ -82,15 +85,15 @@ fn regulariser_fits_the_views_and_beats_rgb_only_geometry() {
         err_full < 0.8 * err_rgb,
         "regulariser: median depth error {err_full} m, RGB-only {err_rgb} m"
     );
-    // Views without sky are reconstructed by both. (Views with a large sky
-    // share are not: nothing initialises Gaussians at infinity and the
-    // background is black, so they score far lower — see the README.) The
-    // floor sits below the measured 19.3 / 21.8 dB of the current tiny city
-    // (500 iterations at half resolution): it catches a broken trainer, not
-    // a small regression.
+    // Views without sky are reconstructed by both. The views with a large
+    // sky share score far lower even with the sky Gaussians (9.3 dB on the
+    // orbit view, see the README), so the floor is on the sky-free views; it
+    // sits below the measured 20.8 / 23.0 dB of the current tiny city (500
+    // iterations at half resolution, sky on): it catches a broken trainer,
+    // not a small regression.
     assert!(!no_sky.is_empty());
     assert!(
-        no_sky.iter().all(|&p| p >= 18.0),
+        no_sky.iter().all(|&p| p >= 19.0),
         "sky-free test views: PSNR {no_sky:?}"
     );
 }

@@ -6,6 +6,7 @@
 
 #![allow(dead_code)]
 
+use urbangs_engine::densify::BackgroundSphere;
 use urbangs_engine::gaussians::Gaussians;
 use urbangs_engine::image::ImageF32;
 use urbangs_engine::priors::align::{AlignParams, fit_view};
@@ -13,6 +14,7 @@ use urbangs_engine::priors::maps::sample_depth;
 use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
 use urbangs_engine::synth::{Preset, Split, Synth, SynthConfig};
 use urbangs_engine::train::init;
+use urbangs_engine::train::sky::{SkyLayout, SkySphere, sky_gaussians};
 use urbangs_engine::train::trainer::{TrainView, Trainer};
 
 /// Below this relative inverse depth a prior pixel is taken as sky (the
@@ -120,6 +122,18 @@ pub fn tiny(with_priors: bool) -> SynthData {
         init,
         extent,
     }
+}
+
+/// Adds the sky Gaussians the train stage adds in coarse mode (`sky=on`,
+/// default layout, sphere at 10× the scene radius) to `d.init`; returns the
+/// region density control must leave alone (`DensifyConfig::background`).
+pub fn add_sky(d: &mut SynthData) -> BackgroundSphere {
+    let cams: Vec<_> = d.train.iter().map(|v| v.camera).collect();
+    let points: Vec<[f32; 3]> = (0..d.init.len()).map(|i| d.init.mean(i)).collect();
+    let sphere = SkySphere::around(&cams, &points, 10.0);
+    let sky = sky_gaussians(&sphere, &d.train, &SkyLayout::default(), d.init.sh_degree);
+    d.init.extend(&sky);
+    sphere.background()
 }
 
 /// Mean PSNR of the trainer's model over `views`.
