@@ -156,3 +156,26 @@ fn metrics_of_a_short_training_on_the_tiny_city() {
     assert!(m2["notes"].to_string().contains("lpips: absent"));
     assert!(!t("m2").join("renders").exists());
 }
+
+/// `$URBANGS_LPIPS_WEIGHTS` is the default of `lpips_weights`, so it is in
+/// the params the runner resolves from `--describe`, and thereby in the
+/// metrics stage's cache key: setting it reruns the metrics.
+#[test]
+fn lpips_env_is_the_params_default() {
+    let describe = |env: Option<&str>| -> Value {
+        let mut c = Command::new(urbangs_tests::stage_bin("urbangs-metrics"));
+        c.arg("--describe");
+        match env {
+            Some(v) => c.env("URBANGS_LPIPS_WEIGHTS", v),
+            None => c.env_remove("URBANGS_LPIPS_WEIGHTS"),
+        };
+        let out = c.output().unwrap();
+        assert!(out.status.success());
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    assert_eq!(describe(None)["params"]["lpips_weights"], Value::Null);
+    assert_eq!(
+        describe(Some("/weights/alex.safetensors"))["params"]["lpips_weights"],
+        "/weights/alex.safetensors"
+    );
+}

@@ -52,7 +52,10 @@ const RENDERS_DIR: &str = "renders";
 #[derive(clap::Args, Serialize, Deserialize, Clone, Debug)]
 struct MetricsParams {
     /// LPIPS(alex) v0.1 weights as safetensors (default: $URBANGS_LPIPS_WEIGHTS; without either LPIPS is reported as absent)
-    #[arg(long)]
+    // The environment variable is the param's default, so the runner's
+    // resolved params, and with them the cache key, carry it: setting or
+    // changing it reruns the metrics.
+    #[arg(long, env = LPIPS_ENV)]
     lpips_weights: Option<PathBuf>,
     /// Geometry threshold dTau in scene units (default: 1.5 × mean NN spacing of the cropped GT)
     #[arg(long)]
@@ -299,31 +302,27 @@ fn show(v: Option<f64>) -> String {
     v.map_or_else(|| "—".into(), |x| format!("{x:.4}"))
 }
 
-/// The LPIPS network from the explicit path, else from `$URBANGS_LPIPS_WEIGHTS`,
-/// else none (with a note saying how to get it). A path that is given but
-/// unreadable is an error: the user asked for LPIPS.
+/// The LPIPS network from `lpips_weights` (which defaults to
+/// `$URBANGS_LPIPS_WEIGHTS`), else none (with a note saying how to get it).
+/// A path that is given but unreadable is an error: the user asked for LPIPS.
 fn lpips_network(
     given: Option<&Path>,
     notes: &mut Vec<String>,
 ) -> anyhow::Result<Option<(PathBuf, AlexLpips)>> {
-    let (path, origin) = match (given, std::env::var_os(LPIPS_ENV)) {
-        (Some(p), _) => (p.to_path_buf(), "lpips_weights"),
-        (None, Some(p)) if !p.is_empty() => (PathBuf::from(p), LPIPS_ENV),
-        _ => {
-            notes.push(format!(
-                "lpips: absent, no LPIPS(alex) weights (pass lpips_weights or set {LPIPS_ENV} \
-                 to alexnet_lpips_v0.1.safetensors; see the README)"
-            ));
-            return Ok(None);
-        }
+    let Some(path) = given.filter(|p| !p.as_os_str().is_empty()) else {
+        notes.push(format!(
+            "lpips: absent, no LPIPS(alex) weights (pass lpips_weights or set {LPIPS_ENV} \
+             to alexnet_lpips_v0.1.safetensors; see the README)"
+        ));
+        return Ok(None);
     };
-    let net = load_alex_lpips(&path).with_context(|| {
+    let net = load_alex_lpips(path).with_context(|| {
         format!(
-            "loading the LPIPS weights {} (from {origin})",
+            "loading the LPIPS weights {} (lpips_weights or {LPIPS_ENV})",
             path.display()
         )
     })?;
-    Ok(Some((path, net)))
+    Ok(Some((path.to_path_buf(), net)))
 }
 
 /// Precision / recall / F1 of the mesh against the scene's GT points, or
