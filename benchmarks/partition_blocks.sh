@@ -7,9 +7,10 @@
 # cached for the other configurations; partition → refine → merge → mesh →
 # metrics rerun per configuration.
 #
-#   benchmarks/partition_blocks.sh [PRESET] [TOTAL_REFINE_ITERS] [COARSE_ITERS]
+#   benchmarks/partition_blocks.sh [PRESET] [TOTAL_REFINE_ITERS] [COARSE_ITERS] [urbangs run args...]
 #   (defaults: tiny 900 600; env WS=workspace (target/bench-blocks-PRESET),
-#   BIN=target/debug, JOBS=2)
+#   BIN=target/debug, JOBS=2; further args go to every `urbangs run`, e.g.
+#   --set partition.edge_rule=quantile)
 #
 # Writes benchmarks/results/partition_blocks_<preset>.md (the table) from
 # the run records (wall_s, peak_rss_kib per job) and metrics.json (PSNR,
@@ -19,11 +20,12 @@ cd "$(dirname "$0")/.."
 preset=${1:-tiny}
 total=${2:-900}
 coarse=${3:-600}
+extra=("${@:4}")
 ws=${WS:-target/bench-blocks-$preset}
 bin=${BIN:-target/debug}
 jobs=${JOBS:-2}
 mkdir -p benchmarks/results "$ws"
-common=(--workspace "$ws" --jobs "$jobs" --gpus "$jobs" --set "synth.preset=$preset" --set "coarse.iterations=$coarse")
+common=(--workspace "$ws" --jobs "$jobs" --gpus "$jobs" --set "synth.preset=$preset" --set "coarse.iterations=$coarse" "${extra[@]}")
 # The shared prefix first, so each configuration's elapsed time is its own.
 nice -n 10 "$bin/urbangs" run pipeline.yaml "${common[@]}" --until sagp
 records=()
