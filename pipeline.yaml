@@ -45,8 +45,9 @@ stages:
   coarse:
     run: train
     inputs: {scene: import, priors: priors}
-    # 30k iterations is the paper's schedule; the CPU default keeps the
-    # synthetic city's run in minutes (the schedules scale with the count).
+    # 30k iterations is the paper's schedule; 3000 keeps the CPU run of the
+    # synthetic city's coarse stage to about an hour on 2 cores (README; the
+    # schedules scale with the count).
     params: {mode: coarse, iterations: 3000, backend: "${engine.backend}"}
 
   sagp:

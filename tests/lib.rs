@@ -41,9 +41,9 @@ pub mod analytic;
 ///
 /// The build selects the whole workspace, as `cargo test --workspace` does:
 /// Cargo unifies dependency features over the selected packages, so
-/// `-p urbangs-stages` alone would resolve e.g. clap without the runner's
-/// `env` feature and compile the engine and every dependency a second
-/// time (a fresh CI machine paid minutes for it).
+/// `-p urbangs-stages` alone resolved some of them differently (clap
+/// without the runner's `env` feature, serde) and compiled the engine and
+/// every dependency a second time (a fresh CI machine paid minutes for it).
 pub fn stage_bin(name: &str) -> PathBuf {
     static BUILT: std::sync::OnceLock<()> = std::sync::OnceLock::new();
     BUILT.get_or_init(|| {
