@@ -38,6 +38,35 @@ fn group_index(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return wid.x + wid.y * nwg.x;
 }
 
+// The pixel a rasteriser thread owns (one 16×16 workgroup per tile) and
+// its camera ray (rx, ry, 1), shared by raster_fwd.wgsl and
+// raster_bwd.wgsl (the CPU engine's RayParams).
+struct TilePixel {
+    tile: u32,
+    px: u32,
+    py: u32,
+    inside: bool,
+    u: f32,       // pixel centre
+    v: f32,
+    rx: f32,
+    ry: f32,
+    rnorm: f32,   // |(rx, ry, 1)|
+}
+
+fn tile_pixel(wid: vec3<u32>, lid3: vec3<u32>) -> TilePixel {
+    var p: TilePixel;
+    p.tile = wid.x + wid.y * cam.dims.z;
+    p.px = wid.x * TILE + lid3.x;
+    p.py = wid.y * TILE + lid3.y;
+    p.inside = p.px < cam.dims.x && p.py < cam.dims.y;
+    p.u = f32(p.px) + 0.5;
+    p.v = f32(p.py) + 0.5;
+    p.rx = (p.u - cam.intr.z) / cam.intr.x;
+    p.ry = (p.v - cam.intr.w) / cam.intr.y;
+    p.rnorm = sqrt(p.rx * p.rx + p.ry * p.ry + 1.0);
+    return p;
+}
+
 fn cam_rot() -> mat3x3<f32> {
     return mat3x3<f32>(cam.rot0.xyz, cam.rot1.xyz, cam.rot2.xyz);
 }

@@ -29,17 +29,18 @@ var<workgroup> s_uniform: u32;
 @compute @workgroup_size(16, 16)
 fn raster_fwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid3: vec3<u32>,
               @builtin(local_invocation_index) t: u32) {
-    let tile = wid.x + wid.y * cam.dims.z;
-    let px = wid.x * TILE + lid3.x;
-    let py = wid.y * TILE + lid3.y;
-    let inside = px < cam.dims.x && py < cam.dims.y;
+    let pr = tile_pixel(wid, lid3);
+    let tile = pr.tile;
+    let px = pr.px;
+    let py = pr.py;
+    let inside = pr.inside;
+    let u = pr.u;
+    let v = pr.v;
+    let rx = pr.rx;
+    let ry = pr.ry;
+    let rnorm = pr.rnorm;
     let live = (min(cam.dims.x, (wid.x + 1u) * TILE) - wid.x * TILE)
              * (min(cam.dims.y, (wid.y + 1u) * TILE) - wid.y * TILE);
-    let u = f32(px) + 0.5;
-    let v = f32(py) + 0.5;
-    let rx = (u - cam.intr.z) / cam.intr.x;
-    let ry = (v - cam.intr.w) / cam.intr.y;
-    let rnorm = sqrt(rx * rx + ry * ry + 1.0);
     let grazing = cam.center_grazing.w;
     let near = cam.trans_near.w;
     let median = cam.cfg.w != 0u;

@@ -83,16 +83,8 @@ pub fn merge_blocks(
 
 #[cfg(test)]
 mod tests {
-    use super::super::{BlockGrid, Contraction, EdgeRule, GroundFrame};
+    use super::super::two_block_test_layout as layout;
     use super::*;
-
-    fn layout() -> Layout {
-        Layout {
-            frame: GroundFrame::from_up(DVec3::ZERO, DVec3::Z),
-            contraction: Contraction::new(DVec3::splat(-10.0), DVec3::splat(10.0)),
-            grid: BlockGrid::new(&[2, 1], EdgeRule::Uniform, &[]).unwrap(),
-        }
-    }
 
     fn at(xs: &[f32]) -> Gaussians {
         let mut g = Gaussians::empty(0);

@@ -39,3 +39,14 @@ pub use grid::{BlockGrid, EdgeRule};
 pub use layout::Layout;
 pub use merge::{BlockSource, MergedBlock, merge_blocks};
 pub use plan::{PlanParams, PlanResult, plan};
+
+/// Two blocks split at world x = 0 (the foreground box ±10 is symmetric,
+/// z up): the layout the merge and seam tests share.
+#[cfg(test)]
+pub(crate) fn two_block_test_layout() -> Layout {
+    Layout {
+        frame: GroundFrame::from_up(glam::DVec3::ZERO, glam::DVec3::Z),
+        contraction: Contraction::new(glam::DVec3::splat(-10.0), glam::DVec3::splat(10.0)),
+        grid: BlockGrid::new(&[2, 1], EdgeRule::Uniform, &[]).unwrap(),
+    }
+}

@@ -177,18 +177,9 @@ pub fn seam_score(
 
 #[cfg(test)]
 mod tests {
-    use super::super::{BlockGrid, Contraction, EdgeRule, GroundFrame};
+    use super::super::two_block_test_layout as layout;
     use super::*;
     use crate::camera::{Intrinsics, Pose};
-
-    /// Two blocks split at world x = 0 (the foreground box is symmetric).
-    fn layout() -> Layout {
-        Layout {
-            frame: GroundFrame::from_up(DVec3::ZERO, DVec3::Z),
-            contraction: Contraction::new(DVec3::splat(-10.0), DVec3::splat(10.0)),
-            grid: BlockGrid::new(&[2, 1], EdgeRule::Uniform, &[]).unwrap(),
-        }
-    }
 
     /// A camera 10 m above the origin looking straight down (OpenCV frame:
     /// camera z = −world z, camera x = world x, camera y = −world y).
