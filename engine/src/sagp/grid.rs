@@ -2,8 +2,7 @@
 //!
 //! Cells are cubes of side `ℓ = λ (V_scene / N)^{1/3}` (paper §3.3), with
 //! `V_scene` the volume of the axis-aligned bounding box of the Gaussian
-//! centres — of those within `outlier_factor` median distances of the
-//! median centre (see [`robust_bounding_box`]). Only occupied cells exist: a hash map from integer cell
+//! centres. Only occupied cells exist: a hash map from integer cell
 //! coordinates to a dense cell id, then a counting sort of the Gaussians by
 //! cell. Cost is `O(N)` and memory does not grow with the empty volume of a
 //! city (a few tall towers in a flat suburb would otherwise allocate a dense
@@ -48,47 +47,6 @@ pub fn bounding_box(means: &[f32]) -> ([f64; 3], [f64; 3]) {
         )
 }
 
-/// Bounding box of the centres within `outlier_factor ×` their median
-/// distance from the per-axis median centre; the plain bounding box when
-/// `outlier_factor` is not a positive finite number (the paper's `V_scene`).
-///
-/// Why not the plain box: a far shell of background Gaussians (the sky
-/// sphere at 10× the scene radius) or a few distant floaters make it orders
-/// of magnitude larger than the scene, and every cell with it (41.6 m cells
-/// on the `small` city with its sky, which holds 1.6 % of the Gaussians), so
-/// the "local" statistics become those of whole city blocks. The centres
-/// left out are still bucketed and scored; only the cell size ignores them.
-pub fn robust_bounding_box(means: &[f32], outlier_factor: f64) -> ([f64; 3], [f64; 3]) {
-    let n = means.len() / 3;
-    if n == 0 || !(outlier_factor > 0.0 && outlier_factor.is_finite()) {
-        return bounding_box(means);
-    }
-    let median = |mut v: Vec<f64>| -> f64 {
-        let mid = v.len() / 2;
-        *v.select_nth_unstable_by(mid, f64::total_cmp).1
-    };
-    let centre: [f64; 3] = std::array::from_fn(|a| {
-        median(means.iter().skip(a).step_by(3).map(|&v| v as f64).collect())
-    });
-    let dist = |p: &[f32]| -> f64 {
-        (0..3)
-            .map(|a| (p[a] as f64 - centre[a]).powi(2))
-            .sum::<f64>()
-            .sqrt()
-    };
-    let cutoff = outlier_factor * median(means.par_chunks_exact(3).map(dist).collect());
-    if cutoff.is_nan() || cutoff <= 0.0 {
-        return bounding_box(means);
-    }
-    let inliers: Vec<f32> = means
-        .chunks_exact(3)
-        .filter(|p| dist(p) <= cutoff)
-        .flatten()
-        .copied()
-        .collect();
-    bounding_box(&inliers)
-}
-
 /// Bounding-box volume with each extent floored at `1e-3 ×` the largest;
 /// `0` when all centres coincide.
 pub fn scene_volume(lo: [f64; 3], hi: [f64; 3]) -> f64 {
@@ -121,13 +79,11 @@ pub struct CellGrid {
 
 impl CellGrid {
     /// Buckets the centres (`3N` finite floats, `N < 2³²`) into cells of side
-    /// `λ (V/N)^{1/3}`, `V` from [`robust_bounding_box`] with
-    /// `outlier_factor`. A degenerate set (all centres at one point) is one
-    /// cell.
-    pub fn build(means: &[f32], lambda: f64, outlier_factor: f64) -> CellGrid {
+    /// `λ (V/N)^{1/3}`. A degenerate set (all centres at one point) is one cell.
+    pub fn build(means: &[f32], lambda: f64) -> CellGrid {
         let n = means.len() / 3;
         assert!(n < u32::MAX as usize, "more than 2^32 Gaussians");
-        let (lo, hi) = robust_bounding_box(means, outlier_factor);
+        let (lo, hi) = bounding_box(means);
         let volume = scene_volume(lo, hi);
         let ell = cell_size(lambda, volume, n).unwrap_or(1.0);
         let origin = if n > 0 { lo } else { [0.0; 3] };
@@ -222,7 +178,7 @@ mod tests {
             let f = i as f32 / 999.0;
             means.extend_from_slice(&[10.0 * f, 20.0 * (1.0 - f), 5.0 * ((i % 7) as f32 / 6.0)]);
         }
-        let g = CellGrid::build(&means, 1.2, f64::INFINITY);
+        let g = CellGrid::build(&means, 1.2);
         assert!((g.scene_volume - 1000.0).abs() < 1e-3, "{}", g.scene_volume);
         assert!((g.cell_size - 1.2).abs() < 1e-6, "{}", g.cell_size);
         let expect = 1.2 * (1000.0f64 / 1000.0).cbrt();
@@ -232,7 +188,7 @@ mod tests {
     #[test]
     fn every_gaussian_is_in_exactly_one_cell_and_cells_are_cubes() {
         let means: Vec<f32> = (0..300).map(|i| ((i * 37) % 101) as f32 * 0.1).collect();
-        let g = CellGrid::build(&means, 1.2, f64::INFINITY);
+        let g = CellGrid::build(&means, 1.2);
         let total: usize = (0..g.cells()).map(|c| g.count(c)).sum();
         assert_eq!(total, 100);
         for c in 0..g.cells() {
@@ -254,39 +210,10 @@ mod tests {
         let means: Vec<f32> = (0..100)
             .flat_map(|i| [(i % 10) as f32, (i / 10) as f32, 0.0])
             .collect();
-        let g = CellGrid::build(&means, 1.2, f64::INFINITY);
+        let g = CellGrid::build(&means, 1.2);
         assert!(g.cell_size.is_finite() && g.cell_size > 0.0);
-        let one = CellGrid::build(&[1.0, 2.0, 3.0, 1.0, 2.0, 3.0], 1.2, 5.0);
+        let one = CellGrid::build(&[1.0, 2.0, 3.0, 1.0, 2.0, 3.0], 1.2);
         assert_eq!(one.cells(), 1);
-        assert_eq!(CellGrid::build(&[], 1.2, 5.0).cells(), 0);
-    }
-
-    #[test]
-    fn a_far_background_shell_does_not_set_the_cell_size() {
-        // 1000 centres filling a 10 m cube, and 20 "sky" centres 1 km away.
-        let mut means: Vec<f32> = (0..1000)
-            .flat_map(|i| [(i % 10) as f32, ((i / 10) % 10) as f32, (i / 100) as f32])
-            .collect();
-        for k in 0..20 {
-            let a = k as f32 * 0.3;
-            means.extend([1000.0 * a.cos(), 1000.0 * a.sin(), 500.0]);
-        }
-        let scene_only = CellGrid::build(&means[..3000], 1.2, 5.0);
-        let robust = CellGrid::build(&means, 1.2, 5.0);
-        let plain = CellGrid::build(&means, 1.2, f64::INFINITY);
-        // The shell adds 2% to N, so the cell shrinks by (1000/1020)^{1/3}.
-        let expect = scene_only.cell_size * (1000.0f64 / 1020.0).cbrt();
-        assert!(
-            (robust.cell_size - expect).abs() < 1e-9,
-            "{}",
-            robust.cell_size
-        );
-        assert!(
-            plain.cell_size > 40.0 * robust.cell_size,
-            "{}",
-            plain.cell_size
-        );
-        let total: usize = (0..robust.cells()).map(|c| robust.count(c)).sum();
-        assert_eq!(total, 1020, "the shell is still bucketed");
+        assert_eq!(CellGrid::build(&[], 1.2).cells(), 0);
     }
 }

@@ -34,7 +34,6 @@ use crate::gaussians::sigmoid;
 
 /// Parameters of the SAGP score (paper defaults).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
 pub struct SagpParams {
     /// Cell-size factor `λ`.
     pub lambda: f64,
@@ -44,9 +43,6 @@ pub struct SagpParams {
     pub kappa: f64,
     /// Cells with fewer Gaussians use their neighbourhood's statistics.
     pub min_cell_count: usize,
-    /// `V_scene` ignores centres farther than this many median distances
-    /// from the median centre (`∞`: the paper's plain bounding box).
-    pub outlier_factor: f64,
 }
 
 impl Default for SagpParams {
@@ -58,9 +54,6 @@ impl Default for SagpParams {
             // A 90th percentile needs about ten samples to differ from the
             // maximum.
             min_cell_count: 10,
-            // The sky sphere sits ≳ 20 median distances out; floaters
-            // beyond 5 are rare and should not size the cells either.
-            outlier_factor: 5.0,
         }
     }
 }
@@ -228,7 +221,7 @@ pub fn components(inputs: &ScoreInputs, params: &SagpParams) -> Result<Component
     inputs.validate()?;
     let n = inputs.len();
     let vol = volumes(inputs.log_scales);
-    let grid = CellGrid::build(inputs.means, params.lambda, params.outlier_factor);
+    let grid = CellGrid::build(inputs.means, params.lambda);
     let (global_theta, global_max) = if n > 0 {
         let mut all = vol.clone();
         (

@@ -52,11 +52,6 @@ struct Params {
     /// neighbourhood (then the whole model)
     #[arg(long, default_value_t = 10)]
     min_cell_count: usize,
-    /// V_scene leaves out centres farther than this many median distances
-    /// from the median centre (the sky sphere, floaters); 0: the paper's
-    /// plain bounding box
-    #[arg(long, default_value_t = 5.0)]
-    outlier_factor: f64,
 }
 
 impl Params {
@@ -88,19 +83,12 @@ impl Params {
         if !(self.kappa >= 0.0 && self.kappa.is_finite()) {
             bail!("kappa must be a number ≥ 0, got {}", self.kappa);
         }
-        if self.outlier_factor.is_nan() || self.outlier_factor < 0.0 {
-            bail!(
-                "outlier_factor must be a number ≥ 0 (0: plain bounding box), got {}",
-                self.outlier_factor
-            );
-        }
         Ok(MethodParams {
             sagp: SagpParams {
                 lambda: self.lambda,
                 percentile: self.percentile,
                 kappa: self.kappa,
                 min_cell_count: self.min_cell_count.max(1),
-                outlier_factor: self.outlier_factor,
             },
             ..MethodParams::default()
         })
