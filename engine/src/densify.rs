@@ -11,7 +11,10 @@
 //!   when small (largest scale ≤ `percent_dense · extent`) or split into two
 //!   samples drawn from themselves, with scales divided by `0.8·N`, when
 //!   large. A hard cap bounds the model size: when the candidates would
-//!   exceed it, the ones with the largest gradients win.
+//!   exceed it, the ones with the largest gradients win. Background (sky)
+//!   Gaussians are never densified: the seeded sky already covers every
+//!   view at its design resolution, and letting it densify grew the sky to
+//!   73 % of the synthetic `small` city's coarse model.
 //! * Prune: opacity below `min_opacity`, and (after the first opacity reset)
 //!   Gaussians larger than `max_screen_size` pixels on screen or than
 //!   `big_world_fraction · extent` in the world — except background (sky)
@@ -48,8 +51,9 @@ pub struct DensifyConfig {
     pub split_samples: usize,
     /// Hard cap on the number of Gaussians (a memory budget).
     pub max_gaussians: usize,
-    /// Gaussians beyond this sphere are background (the sky) and are never
-    /// pruned for their size: they are huge in world units by design.
+    /// Gaussians beyond this sphere are background (the sky): they are never
+    /// pruned for their size (they are huge in world units by design) and
+    /// never cloned or split.
     #[serde(default)]
     pub background: Option<BackgroundSphere>,
 }
@@ -277,11 +281,17 @@ pub fn densify_and_prune<R: Rng>(
     );
     let grads = stats.mean_grads();
     let is_frozen = |f: &Option<&mut Vec<bool>>, i: usize| f.as_ref().is_some_and(|f| f[i]);
+    let is_background = |model: &Gaussians, i: usize| {
+        cfg.background
+            .is_some_and(|b| b.contains_background(model.mean(i)))
+    };
     let boundary = cfg.percent_dense * extent;
 
     // Candidates, largest gradient first (index breaks ties: deterministic).
     let mut candidates: Vec<usize> = (0..n)
-        .filter(|&i| grads[i] >= cfg.grad_threshold && !is_frozen(&frozen, i))
+        .filter(|&i| {
+            grads[i] >= cfg.grad_threshold && !is_frozen(&frozen, i) && !is_background(model, i)
+        })
         .collect();
     candidates.sort_by(|&a, &b| grads[b].total_cmp(&grads[a]).then(a.cmp(&b)));
     let samples = cfg.split_samples.max(1);
@@ -338,11 +348,8 @@ pub fn densify_and_prune<R: Rng>(
         if !*k || is_frozen(&frozen, i) {
             continue;
         }
-        let background = cfg
-            .background
-            .is_some_and(|b| b.contains_background(model.mean(i)));
         let big = prune_big
-            && !background
+            && !is_background(model, i)
             && (stats.max_radii[i] > cfg.max_screen_size
                 || max_scale(model, i) > cfg.big_world_fraction * extent);
         if model.opacity(i) < cfg.min_opacity || big {
@@ -629,6 +636,37 @@ mod tests {
             &mut g, &mut adam, &mut stats, None, &cfg, 10.0, true, &mut rng,
         );
         assert_eq!((r.pruned, g.len()), (2, 0));
+    }
+
+    #[test]
+    fn background_gaussians_are_neither_densified_nor_pruned_for_size() {
+        // Gaussians 0 and 1 lie inside a sphere of radius 1.5 around the
+        // origin, 2 and 3 beyond it (the sky); all have large gradients and
+        // screen radii, 1 and 3 are large in the world.
+        let mut g = model(&[0.05, 2.0, 0.05, 2.0]);
+        let mut adam = Adam::new(AdamConfig::default(), &g);
+        let mut stats = DensifyStats::new(4);
+        stats.grad_accum = vec![1e-3; 4];
+        stats.denom = vec![1; 4];
+        let cfg = DensifyConfig {
+            max_screen_size: 1e9,
+            background: Some(BackgroundSphere {
+                centre: [0.0; 3],
+                radius: 1.5,
+            }),
+            ..DensifyConfig::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let r = densify_and_prune(
+            &mut g, &mut adam, &mut stats, None, &cfg, 10.0, true, &mut rng,
+        );
+        // Scene: 0 cloned, 1 split (and its samples, too big, pruned with
+        // it); sky: untouched.
+        assert_eq!((r.cloned, r.split), (1, 1));
+        let xs: Vec<f32> = (0..g.len()).map(|i| g.mean(i)[0]).collect();
+        assert_eq!(xs.iter().filter(|&&x| x == 2.0).count(), 1, "{xs:?}");
+        assert_eq!(xs.iter().filter(|&&x| x == 3.0).count(), 1, "{xs:?}");
+        assert_eq!(xs.iter().filter(|&&x| x == 0.0).count(), 2, "{xs:?}");
     }
 
     #[test]
