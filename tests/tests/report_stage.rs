@@ -136,6 +136,11 @@ fn report_of_a_tiny_run_matches_its_artifacts_and_regenerates() {
         assert!(dir.join(a).is_file(), "missing asset {}", a.display());
     }
     assert!(!html.contains("<link"), "no style sheets from anywhere");
+    // The synthetic dataset is named by its preset, not its hash folder.
+    assert!(
+        html.contains("synth preset tiny, seed 0 (mill19, "),
+        "dataset label"
+    );
     assert!(
         html.contains("<canvas id=\"mesh-viewer\""),
         "the mesh viewer"

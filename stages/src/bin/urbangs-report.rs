@@ -148,12 +148,9 @@ impl Stage for ReportStage {
             None => None,
         };
         if let Some(s) = &scene {
-            let root = Path::new(&s.info.dataset.root);
             r.dataset = Some(format!(
                 "{} ({}, {} views)",
-                root.file_name().map_or(s.info.dataset.root.clone(), |n| n
-                    .to_string_lossy()
-                    .into_owned()),
+                dataset_label(Path::new(&s.info.dataset.root)),
                 s.info.dataset.kind,
                 s.views().len()
             ));
@@ -176,6 +173,28 @@ impl Stage for ReportStage {
         ctx.events.info(format!("report: {}", path.display()));
         Ok(())
     }
+}
+
+/// What to call the dataset at `root`: a dataset another stage produced
+/// (the synthetic city) lives in a content-addressed folder whose name is a
+/// hash, so it is named by its producer and preset; a user's dataset by its
+/// folder.
+fn dataset_label(root: &Path) -> String {
+    if let Ok(m) = Manifest::read(root) {
+        let preset = m.params.get("preset").and_then(|v| v.as_str());
+        let seed = m.params.get("seed").and_then(|v| v.as_u64());
+        return match (preset, seed) {
+            (Some(preset), Some(seed)) => {
+                format!("{} preset {preset}, seed {seed}", m.producer.stage)
+            }
+            (Some(preset), None) => format!("{} preset {preset}", m.producer.stage),
+            _ => format!("{} output", m.producer.stage),
+        };
+    }
+    root.file_name().map_or_else(
+        || root.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    )
 }
 
 fn opt_input(ctx: &StageContext, name: &str) -> Option<PathBuf> {
