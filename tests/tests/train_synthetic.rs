@@ -1,23 +1,32 @@
 //! The trainer on the `tiny` synthetic city (built in memory from the
 //! engine, at half resolution so a run takes seconds, with the sky
-//! Gaussians the train stage adds in coarse mode): it fits the views, and
-//! the UrbanGS regulariser gives better geometry than RGB-only training of
-//! the same length (the paper's claim, measured against the exact depth).
+//! Gaussians the train stage adds in coarse mode, unseen directions filled
+//! within 60°): it fits the views, and the UrbanGS regulariser gives better
+//! geometry than RGB-only training of the same length (the paper's claim,
+//! measured against the exact depth).
 
 mod train_support;
 
 use urbangs_engine::densify::{BackgroundSphere, OpacityPruner};
 use urbangs_engine::raster::CpuRasterizer;
+use urbangs_engine::train::sky::SkyLayout;
 use urbangs_engine::train::trainer::{TrainConfig, Trainer};
 use urbangs_engine::train::views::downscale;
 
 const ITERATIONS: u64 = 500;
+/// The held-out orbit view looks where no training view does: its sky is
+/// only there when unseen directions are filled (`--sky-fill-deg`).
+const SKY_FILL_DEG: f64 = 60.0;
 
 fn data() -> (train_support::SynthData, BackgroundSphere) {
     let mut d = train_support::tiny(true);
     d.train = d.train.iter().map(|v| downscale(v, 2)).collect();
     d.test = d.test.iter().map(|v| downscale(v, 2)).collect();
-    let sky = train_support::add_sky(&mut d);
+    let layout = SkyLayout {
+        fill_deg: SKY_FILL_DEG,
+        ..SkyLayout::default()
+    };
+    let sky = train_support::add_sky(&mut d, &layout);
     // Exact depth at the centre of each 2×2 block (nearest sample).
     for (g, v) in d.test_depth.iter_mut().zip(&d.test) {
         let (w, h) = (v.image.width, v.image.height);
@@ -66,7 +75,7 @@ fn regulariser_fits_the_views_and_beats_rgb_only_geometry() {
         psnr(&full, &d.train),
         psnr(&rgb, &d.train)
     );
-    let mut no_sky = Vec::new();
+    let (mut no_sky, mut skyline) = (Vec::new(), Vec::new());
     for (v, g) in d.test.iter().zip(&d.test_depth) {
         let sky = g.iter().filter(|&&z| z <= 0.0).count() as f64 / g.len() as f64;
         let (pf, pr) = (
@@ -79,22 +88,30 @@ fn regulariser_fits_the_views_and_beats_rgb_only_geometry() {
         );
         if sky < 0.05 {
             no_sky.push(pf.min(pr));
+        } else {
+            skyline.push(pf);
         }
     }
     assert!(
         err_full < 0.8 * err_rgb,
         "regulariser: median depth error {err_full} m, RGB-only {err_rgb} m"
     );
-    // Views without sky are reconstructed by both. The views with a large
-    // sky share score far lower even with the sky Gaussians (9.3 dB on the
-    // orbit view, see the README), so the floor is on the sky-free views.
-    // Measured (500 iterations at half resolution, sky on, the sky not
-    // densified): the weaker of the two runs scores 18.8 / 22.6 dB with seed
-    // 0 and 20.3 / 22.7 dB with seed 1, so a run-to-run spread of ~2 dB; the
-    // floor catches a broken trainer, not a small regression.
+    // Views without sky are reconstructed by both. Measured (500 iterations
+    // at half resolution, sky on and filled, the sky not densified): the
+    // weaker of the two runs scores 18.6 / 22.9 dB; without the fill 18.8 /
+    // 22.6 dB with seed 0 and 20.3 / 22.7 dB with seed 1, so a run-to-run
+    // spread of ~2 dB. The floor catches a broken trainer, not a small
+    // regression.
     assert!(!no_sky.is_empty());
     assert!(
         no_sky.iter().all(|&p| p >= 18.0),
         "sky-free test views: PSNR {no_sky:?}"
+    );
+    // The orbit view, a third sky no training view sees: 17.9 dB regularised
+    // with the fill, 9.3 dB without it (its sky rendered black).
+    assert!(!skyline.is_empty());
+    assert!(
+        skyline.iter().all(|&p| p >= 15.0),
+        "skyline test views: PSNR {skyline:?}"
     );
 }

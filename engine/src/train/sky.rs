@@ -16,6 +16,12 @@
 //!   disc tangent to the sphere (normal = radial, so depth, D-Normal and
 //!   the flattening loss agree with it), of radius ≈ 0.6 × the lattice
 //!   spacing so neighbours overlap into a closed surface.
+//!   Directions no training view sees at all can be filled
+//!   ([`SkyLayout::fill_deg`]): each takes the colour of the nearest kept
+//!   direction within that angle. Training never sees them, so they cost
+//!   nothing there; they give a novel view that looks past every training
+//!   frustum (the tiny city's held-out orbit view) a sky instead of the
+//!   background colour.
 //! * [`sky_share`]: how much of the views the priors call sky (what the
 //!   trainer's `auto` mode decides on).
 //!
@@ -25,6 +31,7 @@
 //! construction.
 
 use glam::{DVec3, Quat, Vec3};
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
 use super::trainer::TrainView;
 use crate::camera::Camera;
@@ -87,6 +94,9 @@ pub struct SkyLayout {
     pub opacity: f32,
     /// At most this many (the lattice is thinned evenly beyond it).
     pub max_gaussians: usize,
+    /// Directions no training view sees get the colour of the nearest
+    /// kept direction within this angle, in degrees (0: no fill).
+    pub fill_deg: f64,
 }
 
 impl Default for SkyLayout {
@@ -95,6 +105,7 @@ impl Default for SkyLayout {
             spacing_px: 4.0,
             opacity: 0.5,
             max_gaussians: 100_000,
+            fill_deg: 0.0,
         }
     }
 }
@@ -142,12 +153,16 @@ pub fn sky_gaussians(
     let spacing = (layout.spacing_px / fx[fx.len() / 2]).min(0.5);
     // Lattice points per unit area: one per spacing² of solid angle.
     let n = ((4.0 * std::f64::consts::PI) / (spacing * spacing)).ceil() as usize;
-    let mut kept: Vec<(DVec3, [f32; 3])> = Vec::new();
-    for d in fibonacci_sphere(n) {
+    // (lattice index, direction, colour): the index keeps the lattice order
+    // once filled directions join.
+    let mut kept: Vec<(usize, DVec3, [f32; 3])> = Vec::new();
+    let mut unseen: Vec<(usize, DVec3)> = Vec::new();
+    for (index, d) in fibonacci_sphere(n).into_iter().enumerate() {
         let p = sphere.centre + d * sphere.radius;
         // Sums over sky pixels and over views without priors.
         let (mut sky, mut sky_n) = ([0f64; 3], 0usize);
         let (mut any, mut any_n) = ([0f64; 3], 0usize);
+        let mut in_view = false;
         for v in views {
             let Some(([u, vv], _)) = v.camera.project(p) else {
                 continue;
@@ -160,6 +175,7 @@ pub fn sky_gaussians(
             if x >= v.image.width || y >= v.image.height {
                 continue;
             }
+            in_view = true;
             let c = v.image.pixel(x, y);
             match &v.prior_inv_depth {
                 Some(prior) => {
@@ -179,10 +195,14 @@ pub fn sky_gaussians(
         } else if any_n > 0 {
             any.map(|s| (s / any_n as f64) as f32)
         } else {
+            if !in_view {
+                unseen.push((index, d));
+            }
             continue;
         };
-        kept.push((d, colour));
+        kept.push((index, d, colour));
     }
+    fill_unseen(&mut kept, &unseen, layout.fill_deg);
     // Thin evenly to the cap (every k-th of the lattice order, which is
     // spread over the sphere), keeping the layout deterministic.
     let step = kept.len().div_ceil(layout.max_gaussians.max(1)).max(1);
@@ -193,7 +213,7 @@ pub fn sky_gaussians(
     let k = sh_coeffs(sh_degree);
     let mut sh = vec![0f32; 3 * k];
     let o = logit(layout.opacity.clamp(1e-3, 0.999));
-    for (d, colour) in kept.into_iter().step_by(step) {
+    for (_, d, colour) in kept.into_iter().step_by(step) {
         let p = sphere.centre + d * sphere.radius;
         // The disc's third axis (its smallest scale) points radially.
         let q = Quat::from_rotation_arc(Vec3::Z, d.as_vec3().normalize());
@@ -209,6 +229,31 @@ pub fn sky_gaussians(
         );
     }
     out
+}
+
+/// Adds the `unseen` directions within `fill_deg` of a `kept` one, with
+/// the nearest one's colour; `kept` stays in lattice order.
+fn fill_unseen(kept: &mut Vec<(usize, DVec3, [f32; 3])>, unseen: &[(usize, DVec3)], fill_deg: f64) {
+    if fill_deg <= 0.0 || kept.is_empty() || unseen.is_empty() {
+        return;
+    }
+    let points: Vec<[f64; 3]> = kept.iter().map(|(_, d, _)| d.to_array()).collect();
+    let tree: ImmutableKdTree<f64, 3> =
+        ImmutableKdTree::new_from_slice(&points).expect("a non-empty point set builds a k-d tree");
+    // Unit vectors: the chord of angle θ is 2·sin(θ/2).
+    let chord = 2.0 * (0.5 * fill_deg.min(180.0).to_radians()).sin();
+    let filled: Vec<(usize, DVec3, [f32; 3])> = unseen
+        .iter()
+        .filter_map(|&(index, d)| {
+            let hit = tree
+                .query(&d.to_array())
+                .nearest_one::<SquaredEuclidean<f64>>()
+                .execute();
+            (hit.distance <= chord * chord).then(|| (index, d, kept[hit.item as usize].2))
+        })
+        .collect();
+    kept.extend(filled);
+    kept.sort_by_key(|(index, _, _)| *index);
 }
 
 #[cfg(test)]
@@ -260,6 +305,54 @@ mod tests {
             prior_normal: None,
             prior_inv_depth: with_prior.then_some(prior),
         }
+    }
+
+    #[test]
+    fn unseen_directions_are_filled_from_the_nearest_sky_within_the_angle() {
+        let views = vec![view(DVec3::ZERO, true)];
+        let sphere = SkySphere {
+            centre: DVec3::ZERO,
+            radius: 100.0,
+        };
+        let seen = sky_gaussians(&sphere, &views, &SkyLayout::default(), 0);
+        let layout = SkyLayout {
+            fill_deg: 30.0,
+            ..SkyLayout::default()
+        };
+        let filled = sky_gaussians(&sphere, &views, &layout, 0);
+        assert!(
+            filled.len() > seen.len() + seen.len() / 4,
+            "{} filled vs {} seen",
+            filled.len(),
+            seen.len()
+        );
+        let dirs = |g: &Gaussians| -> Vec<DVec3> {
+            (0..g.len())
+                .map(|i| DVec3::from_array(g.mean(i).map(f64::from)).normalize())
+                .collect()
+        };
+        let seen_dirs = dirs(&seen);
+        let (w, h) = (48.0, 32.0);
+        for (i, d) in dirs(&filled).into_iter().enumerate() {
+            // Within the angle of a seen direction, and sky-blue.
+            let nearest = seen_dirs
+                .iter()
+                .map(|s| s.angle_between(d).to_degrees())
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                nearest <= 30.0 + 1e-9,
+                "{d} is {nearest}° from the seen sky"
+            );
+            assert!((filled.sh[3 * i + 2] * SH_C0 + 0.5 - 0.9).abs() < 1e-5);
+            // Never a direction the view sees as scene.
+            if let Some(([u, v], _)) = views[0].camera.project(d * 100.0) {
+                if (0.0..w).contains(&u) && (0.0..h).contains(&v) {
+                    assert!(v < h / 2.0, "{d} is scene in the view (row {v})");
+                }
+            }
+        }
+        // Filling nothing is the default.
+        assert_eq!(SkyLayout::default().fill_deg, 0.0);
     }
 
     #[test]

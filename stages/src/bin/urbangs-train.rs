@@ -139,6 +139,9 @@ struct TrainParams {
     /// At most this many sky Gaussians
     #[arg(long, default_value_t = 100_000)]
     sky_max_gaussians: usize,
+    /// Sky directions no training view sees take the nearest seen sky colour within this angle, in degrees (0: none)
+    #[arg(long, default_value_t = 0.0)]
+    sky_fill_deg: f64,
     /// Checkpoint every this many iterations (0: never)
     #[arg(long, default_value_t = 500)]
     checkpoint_every: u64,
@@ -530,6 +533,7 @@ impl Stage for Train {
                     spacing_px: p.sky_spacing_px,
                     opacity: p.sky_opacity,
                     max_gaussians: p.sky_max_gaussians,
+                    fill_deg: p.sky_fill_deg,
                 };
                 let sky = sky::sky_gaussians(&sphere, &train, &layout, model.sh_degree);
                 ctx.events.info(format!(

@@ -125,13 +125,13 @@ pub fn tiny(with_priors: bool) -> SynthData {
 }
 
 /// Adds the sky Gaussians the train stage adds in coarse mode (`sky=on`,
-/// default layout, sphere at 10× the scene radius) to `d.init`; returns the
-/// region density control must leave alone (`DensifyConfig::background`).
-pub fn add_sky(d: &mut SynthData) -> BackgroundSphere {
+/// `layout`, sphere at 10× the scene radius) to `d.init`; returns the region
+/// density control must leave alone (`DensifyConfig::background`).
+pub fn add_sky(d: &mut SynthData, layout: &SkyLayout) -> BackgroundSphere {
     let cams: Vec<_> = d.train.iter().map(|v| v.camera).collect();
     let points: Vec<[f32; 3]> = (0..d.init.len()).map(|i| d.init.mean(i)).collect();
     let sphere = SkySphere::around(&cams, &points, 10.0);
-    let sky = sky_gaussians(&sphere, &d.train, &SkyLayout::default(), d.init.sh_degree);
+    let sky = sky_gaussians(&sphere, &d.train, layout, d.init.sh_degree);
     d.init.extend(&sky);
     sphere.background()
 }
