@@ -345,10 +345,11 @@ mod tests {
             );
             assert!((filled.sh[3 * i + 2] * SH_C0 + 0.5 - 0.9).abs() < 1e-5);
             // Never a direction the view sees as scene.
-            if let Some(([u, v], _)) = views[0].camera.project(d * 100.0) {
-                if (0.0..w).contains(&u) && (0.0..h).contains(&v) {
-                    assert!(v < h / 2.0, "{d} is scene in the view (row {v})");
-                }
+            if let Some(([u, v], _)) = views[0].camera.project(d * 100.0)
+                && (0.0..w).contains(&u)
+                && (0.0..h).contains(&v)
+            {
+                assert!(v < h / 2.0, "{d} is scene in the view (row {v})");
             }
         }
         // Filling nothing is the default.
