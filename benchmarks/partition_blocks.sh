@@ -1,24 +1,34 @@
 #!/usr/bin/env bash
 # Block-count study (issue 9 acceptance): 1 block vs 2×2 vs 3×3 on the
-# synthetic city with the same total refine iterations (so each view gets
-# about the same number of iterations: a B-block run gives each block
-# TOTAL/B), the default pipeline otherwise. The shared prefix (synth →
-# import → priors → coarse → sagp) is computed once in one workspace and
-# cached for the other configurations; partition → refine → merge → mesh →
-# metrics rerun per configuration.
+# synthetic city with the same refine iterations per view, the default
+# pipeline otherwise. SPLIT=per-view (default): every block trains N
+# iterations per view it holds (`refine.iterations_per_view`), so each view
+# is visited as often as in the one-block run and a block's density control
+# gets the schedule of its own run length. SPLIT=total: N iterations in
+# total, each of B blocks N/B (the earlier study; short blocks then lose
+# their densification steps). The shared prefix (synth → import → priors →
+# coarse → sagp) is computed once in one workspace and cached for the other
+# configurations; partition → refine → merge → mesh → metrics rerun per
+# configuration.
 #
-#   benchmarks/partition_blocks.sh [PRESET] [TOTAL_REFINE_ITERS] [COARSE_ITERS] [urbangs run args...]
-#   (defaults: tiny 900 600; env WS=workspace (target/bench-blocks-PRESET),
-#   BIN=target/debug, JOBS=2; further args go to every `urbangs run`, e.g.
-#   --set partition.edge_rule=quantile)
+#   benchmarks/partition_blocks.sh [PRESET] [N] [COARSE_ITERS] [urbangs run args...]
+#   (defaults: tiny 40 600; env SPLIT=per-view|total, WS=workspace
+#   (target/bench-blocks-PRESET), BIN=target/debug, JOBS=2; further args go
+#   to every `urbangs run`, e.g. --set partition.edge_rule=quantile)
 #
 # Writes benchmarks/results/partition_blocks_<preset>.md (the table) from
-# the run records (wall_s, peak_rss_kib per job) and metrics.json (PSNR,
-# seams, F1) via benchmarks/partition_blocks_table.py.
+# the run records (wall_s, peak_rss_kib per job), each block's
+# train_stats.json (iterations) and metrics.json (PSNR, seams, F1) via
+# benchmarks/partition_blocks_table.py.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 preset=${1:-tiny}
-total=${2:-900}
+split=${SPLIT:-per-view}
+case "$split" in
+  per-view) n=${2:-40} ;;
+  total) n=${2:-900} ;;
+  *) echo "SPLIT must be per-view or total, got '$split'" >&2; exit 2 ;;
+esac
 coarse=${3:-600}
 extra=("${@:4}")
 ws=${WS:-target/bench-blocks-$preset}
@@ -30,14 +40,19 @@ common=(--workspace "$ws" --jobs "$jobs" --gpus "$jobs" --set "synth.preset=$pre
 nice -n 10 "$bin/urbangs" run pipeline.yaml "${common[@]}" --until sagp
 records=()
 for dim in 1 2 3; do
-  it=$(( total / (dim * dim) ))
-  echo "== ${dim}x${dim}: refine.iterations=$it" >&2
+  if [ "$split" = per-view ]; then
+    iters=(--set "refine.iterations_per_view=$n")
+  else
+    iters=(--set "refine.iterations=$(( n / (dim * dim) ))" --set "refine.iterations_per_view=0")
+  fi
+  echo "== ${dim}x${dim}: ${iters[*]}" >&2
   nice -n 10 "$bin/urbangs" run pipeline.yaml "${common[@]}" \
-    --set "refine.iterations=$it" --set "partition.block_dim=[$dim,$dim]"
+    "${iters[@]}" --set "partition.block_dim=[$dim,$dim]"
   rec=$(ls -t "$ws"/runs/*.json | head -1)
   cp "$rec" "$ws/blocks-${dim}x${dim}.json"
   records+=("${dim}x${dim}=$ws/blocks-${dim}x${dim}.json")
 done
 out=benchmarks/results/partition_blocks_$preset.md
-python3 benchmarks/partition_blocks_table.py "$preset" "$total" "$coarse" "${records[@]}" >"$out"
+if [ "$split" = per-view ]; then label="$n per view"; else label="$n in total, each of B blocks $n/B"; fi
+python3 benchmarks/partition_blocks_table.py "$preset" "$label" "$coarse" "${records[@]}" >"$out"
 cat "$out"

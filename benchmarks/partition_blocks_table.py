@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
 """The block-count table from run records (see partition_blocks.sh).
 
-Usage: partition_blocks_table.py PRESET TOTAL COARSE LABEL=RECORD.json ...
-Per configuration: refined blocks, merged test PSNR, seam band vs away
+Usage: partition_blocks_table.py PRESET SPLIT COARSE LABEL=RECORD.json ...
+(SPLIT describes how refine iterations were set, e.g. "40 per view".)
+Per configuration: refined blocks, their refine iterations (from each
+block's train_stats.json), merged test PSNR, seam band vs away
 PSNR, mesh F1, elapsed wall time of the configuration's run (its own
 stages partition → report; the prefix is cached) and the summed refine job
 time, and
@@ -21,7 +23,7 @@ def fmt(v, digits=2):
 
 
 def main():
-    preset, total, coarse = sys.argv[1:4]
+    preset, split, coarse = sys.argv[1:4]
     rows = []
     for arg in sys.argv[4:]:
         label, path = arg.split("=", 1)
@@ -33,11 +35,19 @@ def main():
         m = json.loads((Path(metrics_job["artifact"]) / "metrics.json").read_text())
         seams = m.get("seams") or {}
         rss = [j["peak_rss_kib"] / 1024 for j in refine if j.get("peak_rss_kib")]
+        its = [
+            json.loads((Path(j["artifact"]) / "train_stats.json").read_text())["iterations"]
+            for j in refine
+        ]
+        its_cell = "—" if not its else (
+            str(its[0]) if min(its) == max(its) else f"{min(its)}–{max(its)}"
+        )
         elapsed = (rec.get("finished_unix") or 0) - rec["started_unix"]
         rows.append(
-            "| {} | {} | {} | {} | {} / {} | {} | {} | {} | {} / {} | {} |".format(
+            "| {} | {} | {} | {} | {} | {} / {} | {} | {} | {} | {} / {} | {} |".format(
                 label,
                 len(refine),
+                its_cell,
                 fmt(m.get("psnr")),
                 fmt(m.get("ssim"), 3),
                 fmt(seams.get("psnr_band")),
@@ -51,14 +61,14 @@ def main():
             )
         )
     print(
-        f"Synthetic `{preset}` city, {coarse} coarse iterations, {total} refine iterations in total "
-        f"(each of B blocks: {total}/B), generated {datetime.now():%Y-%m-%d %H:%M}.\n"
+        f"Synthetic `{preset}` city, {coarse} coarse iterations, refine iterations {split}, "
+        f"generated {datetime.now():%Y-%m-%d %H:%M}.\n"
     )
     print(
-        "| blocks | refined | test PSNR | SSIM | seam PSNR band / away | F1 | stage wall s "
+        "| blocks | refined | refine iterations per block | test PSNR | SSIM | seam PSNR band / away | F1 | stage wall s "
         "(partition→report, elapsed) | refine wall s (summed) | block peak RSS MiB max / mean | #GS |"
     )
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     print("\n".join(rows))
 
 

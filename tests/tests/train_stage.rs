@@ -117,4 +117,27 @@ fn trains_writes_outputs_and_resumes_bit_identically() {
             "the run aborted at iteration {abort} and resumed from {from} differs from the uninterrupted one"
         );
     }
+
+    // `--iterations-per-view` replaces `--iterations`: one per training view.
+    let c = tmp.path().join("per-view");
+    let out = train_cmd(&scene, &c)
+        .args(["--iterations-per-view", "1"])
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{log}");
+    let views: u64 = log
+        .lines()
+        .find_map(|l| {
+            l.split(" training views")
+                .next()
+                .filter(|_| l.contains(" training views"))
+        })
+        .and_then(|l| l.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no training-view count in the log: {log}"));
+    let stats: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(c.join("train_stats.json")).unwrap())
+            .unwrap();
+    assert_eq!(stats["iterations"].as_u64(), Some(views), "{stats}");
 }

@@ -38,6 +38,9 @@ struct TrainParams {
     /// Total iterations
     #[arg(long, default_value_t = 30_000)]
     iterations: u64,
+    /// When above 0, train this many iterations per training view instead of `iterations` (a refine block then gets iterations in proportion to its views, so every view is visited as often as in a one-block run)
+    #[arg(long, default_value_t = 0.0)]
+    iterations_per_view: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Highest SH degree of the model
@@ -219,6 +222,12 @@ fn config(p: &TrainParams) -> anyhow::Result<TrainConfig> {
     };
     if p.iterations == 0 {
         bail!("iterations must be at least 1");
+    }
+    if !(p.iterations_per_view >= 0.0 && p.iterations_per_view.is_finite()) {
+        bail!(
+            "iterations_per_view must be a finite number ≥ 0, got {}",
+            p.iterations_per_view
+        );
     }
     Ok(c)
 }
@@ -483,6 +492,15 @@ impl Stage for Train {
             train.len(),
             test.len()
         ));
+        if p.iterations_per_view > 0.0 {
+            cfg.iterations = ((p.iterations_per_view * train.len() as f64).round() as u64).max(1);
+            ctx.events.info(format!(
+                "{} iterations ({} per view × {} views)",
+                cfg.iterations,
+                p.iterations_per_view,
+                train.len()
+            ));
+        }
 
         let cams: Vec<_> = train.iter().map(|v| v.camera).collect();
         let extent = init::scene_extent(&cams);
