@@ -57,9 +57,17 @@ stages:
     )
 }
 
-/// The tiny run, made once for both tests (under cargo's target tmp dir).
-fn tiny_run() -> &'static Env {
-    static RUN: OnceLock<Env> = OnceLock::new();
+/// The tiny run, made once for both tests (under cargo's target tmp dir),
+/// and the report its pipeline run wrote. The tests run in parallel and one
+/// of them replays the report, so the other must not look for "the latest
+/// run's report": that run may still be going.
+struct TinyRun {
+    env: Env,
+    report: PathBuf,
+}
+
+fn tiny_run() -> &'static TinyRun {
+    static RUN: OnceLock<TinyRun> = OnceLock::new();
     RUN.get_or_init(|| {
         let env = Env {
             tmp: tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR")).expect("tempdir"),
@@ -77,7 +85,8 @@ fn tiny_run() -> &'static Env {
             "pipeline failed:\n{}\n{}",
             run.stdout, run.stderr
         );
-        env
+        let report = report_dir(&env);
+        TinyRun { env, report }
     })
 }
 
@@ -118,8 +127,8 @@ fn same(page: &str, json: &Value) -> bool {
 
 #[test]
 fn report_of_a_tiny_run_matches_its_artifacts_and_regenerates() {
-    let env = tiny_run();
-    let dir = report_dir(env);
+    let TinyRun { env, report: dir } = tiny_run();
+    let dir = dir.clone();
     let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
 
     // Assets: relative, inside the report, present.
@@ -335,7 +344,7 @@ fn chromium_opens_the_report_offline_without_console_errors() {
         );
         return;
     };
-    let env = tiny_run();
+    let run = tiny_run();
     let tmp = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR")).unwrap();
 
     // The checks can fail: a page with a script error and a missing image.
@@ -352,7 +361,7 @@ fn chromium_opens_the_report_offline_without_console_errors() {
         "console messages are not captured: {console:?}"
     );
 
-    let (console, shot) = browse(&browser, &report_dir(env).join("report.html"), tmp.path());
+    let (console, shot) = browse(&browser, &run.report.join("report.html"), tmp.path());
     assert!(
         console.is_empty(),
         "console messages:\n{}",
