@@ -127,8 +127,8 @@ fn same(page: &str, json: &Value) -> bool {
 
 #[test]
 fn report_of_a_tiny_run_matches_its_artifacts_and_regenerates() {
-    let TinyRun { env, report: dir } = tiny_run();
-    let dir = dir.clone();
+    let run = tiny_run();
+    let (env, dir) = (&run.env, run.report.clone());
     let html = std::fs::read_to_string(dir.join("report.html")).unwrap();
 
     // Assets: relative, inside the report, present.

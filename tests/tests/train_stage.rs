@@ -128,12 +128,8 @@ fn trains_writes_outputs_and_resumes_bit_identically() {
     assert!(out.status.success(), "{log}");
     let views: u64 = log
         .lines()
-        .find_map(|l| {
-            l.split(" training views")
-                .next()
-                .filter(|_| l.contains(" training views"))
-        })
-        .and_then(|l| l.rsplit(' ').next())
+        .find_map(|l| l.split_once(" training views"))
+        .and_then(|(head, _)| head.rsplit(' ').next())
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no training-view count in the log: {log}"));
     let stats: serde_json::Value =
