@@ -1,12 +1,14 @@
 //! Per-tile alpha compositing, forward and backward.
 //!
 //! Loops run Gaussian-major: for each Gaussian of the tile's depth-sorted
-//! list, the rows of the tile its culling rectangle touches are processed
-//! as 16-lane vectors (one lane per pixel column, state in tile-sized
-//! structure-of-arrays on the stack). The bodies are branch-free so LLVM
-//! vectorises them; they are compiled once generically and once with
-//! AVX2/AVX-512 enabled, picked at run time. Without fused multiply-add
-//! contraction both versions give identical bits.
+//! list, each tile row its culling ellipse crosses is processed in
+//! eight-pixel chunks ([`F8`] vectors, one lane per pixel column; state in
+//! tile-sized structure-of-arrays on the stack). A chunk is skipped when the
+//! ellipse's chord on that row misses it, when all its pixels have stopped
+//! (forward) or when none of them reached this entry (backward); the same
+//! tests run in both passes, so they agree on every pixel. The kernels are
+//! compiled once generically and once with AVX2/AVX-512 enabled, picked at
+//! run time; the lane types give the same bits on each.
 //!
 //! The backward pass walks the list in reverse and reconstructs each
 //! pixel's transmittance by division (as INRIA's does), so nothing per
@@ -14,6 +16,7 @@
 //! same function ([`alpha_at`]), so skip/stop decisions agree bit for bit.
 
 use super::bin::TileGrid;
+use super::lanes::{F8, M8, U8, W};
 use super::project::{Projected, ProjectedGrad};
 use super::{ALPHA_MAX, ALPHA_MIN, T_MIN, TILE};
 
@@ -101,83 +104,112 @@ pub struct PixelGrad {
     pub t_final: f32,
 }
 
+/// Pixels per tile row, and eight-lane chunks per row.
 const L: usize = TILE;
+const C: usize = L / W;
+
+/// One tile row of per-pixel values.
+type Row = [F8; C];
+/// One tile row of per-pixel counters.
+type RowU = [U8; C];
+/// One tile row of per-pixel conditions.
+type RowM = [M8; C];
 
 /// `exp(x)` to about 1 ulp for `x ≤ 0` (Cody–Waite reduction and Cephes'
-/// polynomial), branch-free so it vectorises; below `−87` it returns
-/// `≈ 2⁻¹²⁶` instead of underflowing, which is far under `1/255`.
+/// polynomial), branch-free; below `−87` it returns `≈ 2⁻¹²⁶` instead of
+/// underflowing, which is far under `1/255`.
 #[inline(always)]
-pub fn fast_exp(x: f32) -> f32 {
+pub fn fast_exp(x: F8) -> F8 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const SHIFT: f32 = 12_582_912.0; // 1.5·2²³: adding it rounds to an integer
-    let x = x.clamp(-87.0, 88.0);
+    let x = x.max(F8::splat(-87.0)).min(F8::splat(88.0));
     let t = x * LOG2E + SHIFT;
     let n = t - SHIFT;
     let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
-    let mut p = 1.987_569_1e-4f32;
+    let mut p = F8::splat(1.987_569_1e-4);
     p = p * r + 1.398_199_9e-3;
     p = p * r + 8.333_452e-3;
     p = p * r + 4.166_579_6e-2;
     p = p * r + 1.666_666_5e-1;
     p = p * r + 0.5;
     let y = p * r * r + r + 1.0;
-    // The low mantissa bits of `t` hold n; build 2ⁿ with integer ops only
-    // (a float→int cast would not vectorise as cheaply).
-    let n_int = t.to_bits() as i32 - SHIFT.to_bits() as i32;
-    y * f32::from_bits(((n_int + 127) as u32) << 23)
+    // The low mantissa bits of `t` hold n; build 2ⁿ with integer ops only.
+    let n_int = t.to_bits().wrapping_sub(U8::splat(SHIFT.to_bits()));
+    y * F8::from_bits(n_int.wrapping_add(U8::splat(127)).shift_left(23))
 }
 
-/// One Gaussian at one pixel offset `(dx, dy) = mean2d − pixel`:
+/// One Gaussian at pixel offsets `(dx, dy) = mean2d − pixel`:
 /// `(σ, G = exp(−σ), o·G, α = min(0.99, o·G))`.
 #[inline(always)]
-fn alpha_at(g: &Projected, dx: f32, dy: f32) -> (f32, f32, f32, f32) {
+fn alpha_at(g: &Projected, dx: F8, dy: F8) -> (F8, F8, F8, F8) {
     let [a, b, c] = g.conic;
     let sigma = 0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy;
     let gv = fast_exp(-sigma);
     let raw = g.opacity * gv;
-    (sigma, gv, raw, raw.min(ALPHA_MAX))
+    (sigma, gv, raw, raw.min(F8::splat(ALPHA_MAX)))
 }
 
-/// Intersection depth of `g` for the ray with `n·r = nr` and `|r| = rnorm`:
+/// Intersection depth of `g` for rays with `n·r = nr` and `|r| = rnorm`:
 /// `(d, used_plane)`; falls back to the centre depth when grazing or when
 /// the plane is met behind the near plane.
 #[inline(always)]
-fn depth_at(g: &Projected, nr: f32, rnorm: f32, rp: &RayParams) -> (f32, bool) {
-    let d = g.n_dot_p / nr;
-    let ok = (nr.abs() >= rp.grazing_cos * rnorm) & (d >= rp.near);
-    (if ok { d } else { g.z }, ok)
+fn depth_at(g: &Projected, nr: F8, rnorm: F8, rp: &RayParams) -> (F8, M8) {
+    let d = F8::splat(g.n_dot_p) / nr;
+    let ok = nr.abs().ge(rp.grazing_cos * rnorm) & d.ge(F8::splat(rp.near));
+    (ok.select(d, F8::splat(g.z)), ok)
 }
 
-/// Pixel-centre coordinates, ray terms and in-image flags of a tile.
+/// Pixel-centre coordinates and ray terms of a tile.
 struct TileRays {
     /// `u` of each column (pixel centre).
-    u: [f32; L],
+    u: Row,
     /// `(u − cx)/fx` of each column.
-    rx: [f32; L],
-    /// `|r|` per pixel, `[row][lane]`.
-    rnorm: [[f32; L]; L],
+    rx: Row,
+    /// `|r|` per pixel.
+    rnorm: [Row; L],
 }
 
 impl TileRays {
     #[inline(always)]
     fn new(b: [usize; 4], rp: &RayParams) -> TileRays {
         let mut t = TileRays {
-            u: [0.0; L],
-            rx: [0.0; L],
-            rnorm: [[1.0; L]; L],
+            u: [F8::default(); C],
+            rx: [F8::default(); C],
+            rnorm: [[F8::splat(1.0); C]; L],
         };
         for l in 0..L {
-            t.u[l] = (b[0] + l) as f32 + 0.5;
-            t.rx[l] = (t.u[l] - rp.cx) / rp.fx;
+            let (c, i) = (l / W, l % W);
+            t.u[c].0[i] = (b[0] + l) as f32 + 0.5;
+            t.rx[c].0[i] = (t.u[c].0[i] - rp.cx) / rp.fx;
         }
         for row in 0..L {
             let ry = ((b[1] + row) as f32 + 0.5 - rp.cy) / rp.fy;
             for l in 0..L {
-                t.rnorm[row][l] = (t.rx[l] * t.rx[l] + ry * ry + 1.0).sqrt();
+                let (c, i) = (l / W, l % W);
+                let rx = t.rx[c].0[i];
+                t.rnorm[row][c].0[i] = (rx * rx + ry * ry + 1.0).sqrt();
             }
         }
         t
     }
+}
+
+/// How far ahead in a tile's list the kernels prefetch: entries point all
+/// over the depth-sorted array, so without it nearly every entry starts with
+/// a cache miss (15 % of the forward pass on a 100k-Gaussian model).
+const PREFETCH_AHEAD: usize = 4;
+
+/// Hints the CPU to load `v` into cache (no effect on results).
+#[inline(always)]
+fn prefetch<T>(v: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch only hints the cache; any address is allowed.
+    unsafe {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        _mm_prefetch::<_MM_HINT_T0>((v as *const T).cast::<i8>());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = v;
 }
 
 /// Rows of tile `b` touched by `g`'s rectangle (relative to the tile).
@@ -190,19 +222,48 @@ fn rows(g: &Projected, b: [usize; 4]) -> Option<(usize, usize)> {
     (x0 <= x1 && y0 <= y1).then_some((y0 - b[1], y1 - b[1]))
 }
 
-/// Per-pixel forward state of one tile (structure of arrays).
-/// Indexed `[row][lane]` so the lane loops need no bounds checks.
+/// Chunks of the tile row at pixel-centre offset `dy = mean_y − v` that the
+/// ellipse `σ ≤ reach` crosses (its chord, widened by a pixel each side,
+/// within the culling rectangle): `first..end` of `0..C`.
+// The negated comparison is deliberate: it also rejects NaN.
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
+#[inline(always)]
+fn row_chunks(g: &Projected, b: [usize; 4], dy: f32) -> (usize, usize) {
+    let lo = (g.rect[0] as usize).max(b[0]) - b[0];
+    let hi = (g.rect[2] as usize).min(b[2]) - b[0];
+    let [a, bc, c] = g.conic;
+    // a·dx² + 2b·dx·dy + c·dy² = 2·reach on this row: dx = (−b·dy ± √disc)/a.
+    let disc = 2.0 * a * g.reach - dy * dy * (a * c - bc * bc);
+    let (lo, hi) = if a > 0.0 && disc.is_finite() {
+        if disc < 0.0 {
+            return (0, 0);
+        }
+        let half = disc.sqrt() / a;
+        // Lane of pixel centre u: u − 0.5 − b[0]; u = mean_x − dx.
+        let centre = g.mean2d[0] + bc * dy / a - 0.5 - b[0] as f32;
+        let first = (centre - half - 1.0).max(lo as f32);
+        let last = (centre + half + 1.0).min(hi as f32);
+        if !(first <= last) {
+            return (0, 0);
+        }
+        (first as usize, last as usize)
+    } else {
+        (lo, hi)
+    };
+    (lo / W, hi / W + 1)
+}
+
+/// Per-pixel forward state of one tile (structure of arrays, `[row][chunk]`).
 struct FwdState {
     t: [Row; L],
     rgb: [[Row; L]; 3],
     dsum: [Row; L],
     nsum: [[Row; L]; 3],
-    last: [[u32; L]; L],
+    last: [RowU; L],
     med: [Row; L],
-    done: [[u32; L]; L],
+    /// Pixels that stopped or lie outside the image.
+    done: [RowM; L],
 }
-
-type Row = [f32; L];
 
 simd_dispatch! {
     /// Forward compositing of tile `t`. `list` holds indices into `sorted`,
@@ -221,7 +282,8 @@ simd_dispatch! {
 }
 
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
+// `c` indexes a dozen state arrays at once.
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 fn forward_impl(
     grid: &TileGrid,
     t: usize,
@@ -234,86 +296,78 @@ fn forward_impl(
 ) {
     let b = grid.bounds(t);
     let rays = TileRays::new(b, rp);
+    let zero = [F8::default(); C];
     let mut s = FwdState {
-        t: [[1.0; L]; L],
-        rgb: [[[0.0; L]; L]; 3],
-        dsum: [[0.0; L]; L],
-        nsum: [[[0.0; L]; L]; 3],
-        last: [[0; L]; L],
-        med: [[0.0; L]; L],
-        done: [[1; L]; L],
+        t: [[F8::splat(1.0); C]; L],
+        rgb: [[zero; L]; 3],
+        dsum: [zero; L],
+        nsum: [[zero; L]; 3],
+        last: [[U8::default(); C]; L],
+        med: [zero; L],
+        done: [[M8::ALL; C]; L],
     };
     let (cols, nrows) = (b[2] - b[0] + 1, b[3] - b[1] + 1);
     for row in 0..nrows {
         for l in 0..cols {
-            s.done[row][l] = 0;
+            s.done[row][l / W].0[l % W] = 0;
         }
     }
     let live = (cols * nrows) as u32;
     let mut n_done = 0u32;
     for (k, &gi) in list.iter().enumerate() {
+        if let Some(&ahead) = list.get(k + PREFETCH_AHEAD) {
+            prefetch(&sorted[ahead as usize]);
+        }
         let g = &sorted[gi as usize];
         let Some((r0, r1)) = rows(g, b) else {
             stats[k] = EntryStats::default();
             continue;
         };
-        let k1 = k as u32 + 1;
-        let mut hits = 0u32;
-        // Per-lane sums: an in-order float sum would block vectorisation.
-        let mut sig = [0.0f32; L];
+        let k1 = U8::splat(k as u32 + 1);
+        let mut hits = U8::default();
+        // Per-lane sums: an in-order float sum would serialise the lanes.
+        let mut sig = [F8::default(); C];
         for row in r0..=r1 {
             let v = (b[1] + row) as f32 + 0.5;
             let dy = g.mean2d[1] - v;
+            let (c0, c1) = row_chunks(g, b, dy);
             let nr_row = g.nr[1] * v + g.nr[2];
-            let rnorm = &rays.rnorm[row];
-            let (t_row, done, last, med) = (
-                &mut s.t[row],
-                &mut s.done[row],
-                &mut s.last[row],
-                &mut s.med[row],
-            );
-            let [r_r, r_g, r_b] = &mut s.rgb;
-            let (r_r, r_g, r_b) = (&mut r_r[row], &mut r_g[row], &mut r_b[row]);
-            let [n_x, n_y, n_z] = &mut s.nsum;
-            let (n_x, n_y, n_z) = (&mut n_x[row], &mut n_y[row], &mut n_z[row]);
-            let dsum = &mut s.dsum[row];
-            let mut row_hits = 0u32;
-            let mut row_stop = 0u32;
-            for l in 0..L {
-                let dx = g.mean2d[0] - rays.u[l];
-                let (sigma, _, _, alpha) = alpha_at(g, dx, dy);
-                let t_old = t_row[l];
-                let t_new = t_old * (1.0 - alpha);
-                let valid = (sigma >= 0.0) & (alpha >= ALPHA_MIN) & (done[l] == 0);
-                let stop = valid & (t_new < T_MIN);
-                let blend = valid & !stop;
-                let w = if blend { alpha * t_old } else { 0.0 };
-                r_r[l] += w * g.color[0];
-                r_g[l] += w * g.color[1];
-                r_b[l] += w * g.color[2];
-                n_x[l] += w * g.normal[0];
-                n_y[l] += w * g.normal[1];
-                n_z[l] += w * g.normal[2];
-                let nr = g.nr[0] * rays.u[l] + nr_row;
-                let (d, _) = depth_at(g, nr, rnorm[l], rp);
-                dsum[l] += w * d;
-                if median {
-                    let cross = blend & (t_old > 0.5) & (t_new <= 0.5);
-                    med[l] = if cross { d } else { med[l] };
+            for c in c0..c1 {
+                let done = s.done[row][c];
+                if done == M8::ALL {
+                    continue;
                 }
-                t_row[l] = if blend { t_new } else { t_old };
-                done[l] |= stop as u32;
-                last[l] = if blend { k1 } else { last[l] };
-                row_hits += blend as u32;
-                row_stop += stop as u32;
-                sig[l] += w;
+                let u = rays.u[c];
+                let dx = g.mean2d[0] - u;
+                let (sigma, _, _, alpha) = alpha_at(g, dx, F8::splat(dy));
+                let t_old = s.t[row][c];
+                let t_new = t_old * (1.0 - alpha);
+                let valid = sigma.ge(F8::default()) & alpha.ge(F8::splat(ALPHA_MIN)) & !done;
+                let stop = valid & t_new.lt(F8::splat(T_MIN));
+                let blend = valid & !stop;
+                let w = blend.keep(alpha * t_old);
+                for ch in 0..3 {
+                    s.rgb[ch][row][c] += w * g.color[ch];
+                    s.nsum[ch][row][c] += w * g.normal[ch];
+                }
+                let nr = g.nr[0] * u + nr_row;
+                let (d, _) = depth_at(g, nr, rays.rnorm[row][c], rp);
+                s.dsum[row][c] += w * d;
+                if median {
+                    let cross = blend & t_old.gt(F8::splat(0.5)) & t_new.le(F8::splat(0.5));
+                    s.med[row][c] = cross.select(d, s.med[row][c]);
+                }
+                s.t[row][c] = blend.select(t_new, t_old);
+                s.done[row][c] = done | stop;
+                s.last[row][c] = blend.select_u(k1, s.last[row][c]);
+                hits += blend.ones();
+                n_done += stop.ones().sum();
+                sig[c] += w;
             }
-            hits += row_hits;
-            n_done += row_stop;
         }
         stats[k] = EntryStats {
-            hits,
-            significance: hsum(&sig),
+            hits: hits.sum(),
+            significance: (sig[0] + sig[1]).sum(),
         };
         if n_done == live {
             for st in &mut stats[k + 1..] {
@@ -324,14 +378,16 @@ fn forward_impl(
     }
     for row in 0..nrows {
         for l in 0..cols {
+            let (c, i) = (l / W, l % W);
+            let at = |v: &[Row; L]| v[row][c].0[i];
             pixels[row * L + l] = PixelOut {
-                rgb: [s.rgb[0][row][l], s.rgb[1][row][l], s.rgb[2][row][l]],
-                alpha: 1.0 - s.t[row][l],
-                depth_sum: s.dsum[row][l],
-                normal_sum: [s.nsum[0][row][l], s.nsum[1][row][l], s.nsum[2][row][l]],
-                t_final: s.t[row][l],
-                last: s.last[row][l],
-                median: s.med[row][l],
+                rgb: [at(&s.rgb[0]), at(&s.rgb[1]), at(&s.rgb[2])],
+                alpha: 1.0 - at(&s.t),
+                depth_sum: at(&s.dsum),
+                normal_sum: [at(&s.nsum[0]), at(&s.nsum[1]), at(&s.nsum[2])],
+                t_final: at(&s.t),
+                last: s.last[row][c].0[i],
+                median: at(&s.med),
             };
         }
     }
@@ -342,7 +398,9 @@ struct BwdState {
     t: [Row; L],
     /// g·(contribution of everything behind the current Gaussian).
     suffix: [Row; L],
-    last: [[u32; L]; L],
+    last: [RowU; L],
+    /// Largest `last` of each chunk: entries beyond it reach none of its pixels.
+    last_max: [[u32; C]; L],
     g_rgb: [[Row; L]; 3],
     g_alpha: [Row; L],
     g_depth: [Row; L],
@@ -365,36 +423,29 @@ simd_dispatch! {
 }
 
 /// Lane-wise accumulators of one Gaussian's gradient over a tile.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, Default)]
 struct Acc {
-    m0: [f32; L],
-    m1: [f32; L],
-    c0: [f32; L],
-    c1: [f32; L],
-    c2: [f32; L],
-    op: [f32; L],
-    col: [[f32; L]; 3],
-    dp: [f32; L],
-    dz: [f32; L],
-    n: [[f32; L]; 3],
+    m0: Row,
+    m1: Row,
+    c0: Row,
+    c1: Row,
+    c2: Row,
+    op: Row,
+    col: [Row; 3],
+    dp: Row,
+    dz: Row,
+    n: [Row; 3],
+}
+
+/// Sum of a row's lanes: the two chunks first, then pairwise (fixed order).
+#[inline(always)]
+fn hsum(v: &Row) -> f32 {
+    (v[0] + v[1]).sum()
 }
 
 #[inline(always)]
-fn hsum(v: &[f32; L]) -> f32 {
-    // Fixed pairwise order: deterministic and accurate.
-    let mut w = *v;
-    let mut n = L;
-    while n > 1 {
-        n /= 2;
-        for l in 0..n {
-            w[l] += w[l + n];
-        }
-    }
-    w[0]
-}
-
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
+// `c` indexes a dozen state arrays at once.
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 fn backward_impl(
     grid: &TileGrid,
     t: usize,
@@ -407,38 +458,44 @@ fn backward_impl(
 ) {
     let b = grid.bounds(t);
     let rays = TileRays::new(b, rp);
+    let zero = [F8::default(); C];
     let mut s = BwdState {
-        t: [[0.0; L]; L],
-        suffix: [[0.0; L]; L],
-        last: [[0; L]; L],
-        g_rgb: [[[0.0; L]; L]; 3],
-        g_alpha: [[0.0; L]; L],
-        g_depth: [[0.0; L]; L],
-        g_normal: [[[0.0; L]; L]; 3],
+        t: [zero; L],
+        suffix: [zero; L],
+        last: [[U8::default(); C]; L],
+        last_max: [[0; C]; L],
+        g_rgb: [[zero; L]; 3],
+        g_alpha: [zero; L],
+        g_depth: [zero; L],
+        g_normal: [[zero; L]; 3],
     };
     let (cols, nrows) = (b[2] - b[0] + 1, b[3] - b[1] + 1);
-    let mut kmax = 0u32;
     for row in 0..nrows {
         for l in 0..cols {
-            let i = row * L + l;
-            let (p, g) = (&pixels[i], &pgrads[i]);
-            s.t[row][l] = p.t_final;
-            s.suffix[row][l] = p.t_final * g.t_final;
-            s.last[row][l] = p.last;
-            kmax = kmax.max(p.last);
+            let (c, i) = (l / W, l % W);
+            let (p, g) = (&pixels[row * L + l], &pgrads[row * L + l]);
+            s.t[row][c].0[i] = p.t_final;
+            s.suffix[row][c].0[i] = p.t_final * g.t_final;
+            s.last[row][c].0[i] = p.last;
             for ch in 0..3 {
-                s.g_rgb[ch][row][l] = g.rgb[ch];
-                s.g_normal[ch][row][l] = g.normal_sum[ch];
+                s.g_rgb[ch][row][c].0[i] = g.rgb[ch];
+                s.g_normal[ch][row][c].0[i] = g.normal_sum[ch];
             }
-            s.g_alpha[row][l] = g.alpha;
-            s.g_depth[row][l] = g.depth_sum;
+            s.g_alpha[row][c].0[i] = g.alpha;
+            s.g_depth[row][c].0[i] = g.depth_sum;
+        }
+        for c in 0..C {
+            s.last_max[row][c] = s.last[row][c].max_lane();
         }
     }
+    let kmax = s.last_max.iter().flatten().copied().max().unwrap_or(0);
     for gr in grads[kmax as usize..].iter_mut() {
         *gr = ProjectedGrad::default();
     }
-    let zero = [0.0f32; L];
     for k in (0..kmax as usize).rev() {
+        if let Some(ahead) = k.checked_sub(PREFETCH_AHEAD) {
+            prefetch(&sorted[list[ahead] as usize]);
+        }
         let g = &sorted[list[k] as usize];
         let Some((r0, r1)) = rows(g, b) else {
             grads[k] = ProjectedGrad::default();
@@ -446,75 +503,71 @@ fn backward_impl(
         };
         let [ca, cb, cc] = g.conic;
         let k1 = k as u32 + 1;
-        let mut acc = Acc {
-            m0: zero,
-            m1: zero,
-            c0: zero,
-            c1: zero,
-            c2: zero,
-            op: zero,
-            col: [zero; 3],
-            dp: zero,
-            dz: zero,
-            n: [zero; 3],
-        };
+        let mut acc = Acc::default();
         for row in r0..=r1 {
             let v = (b[1] + row) as f32 + 0.5;
             let ry = (v - rp.cy) / rp.fy;
-            let dy = g.mean2d[1] - v;
+            let dy_s = g.mean2d[1] - v;
+            let dy = F8::splat(dy_s);
+            let (c0, c1) = row_chunks(g, b, dy_s);
             let nr_row = g.nr[1] * v + g.nr[2];
-            let rnorm = &rays.rnorm[row];
-            let (t_row, suffix, last) = (&mut s.t[row], &mut s.suffix[row], &s.last[row]);
-            let (g_r, g_g, g_b) = (&s.g_rgb[0][row], &s.g_rgb[1][row], &s.g_rgb[2][row]);
-            let (g_nx, g_ny, g_nz) = (
-                &s.g_normal[0][row],
-                &s.g_normal[1][row],
-                &s.g_normal[2][row],
-            );
-            let (g_a, g_d) = (&s.g_alpha[row], &s.g_depth[row]);
-            for l in 0..L {
-                let dx = g.mean2d[0] - rays.u[l];
+            for c in c0..c1 {
+                if k1 > s.last_max[row][c] {
+                    continue;
+                }
+                let u = rays.u[c];
+                let dx = g.mean2d[0] - u;
                 let (sigma, gv, raw, alpha) = alpha_at(g, dx, dy);
-                let active = (k1 <= last[l]) & (sigma >= 0.0) & (alpha >= ALPHA_MIN);
+                let active = U8::splat(k1).le(s.last[row][c])
+                    & sigma.ge(F8::default())
+                    & alpha.ge(F8::splat(ALPHA_MIN));
                 let one_minus = 1.0 - alpha;
-                let t_i = t_row[l] / one_minus;
+                let t_i = s.t[row][c] / one_minus;
                 let w = alpha * t_i;
-                let nr = g.nr[0] * rays.u[l] + nr_row;
-                let (d, ok) = depth_at(g, nr, rnorm[l], rp);
-                let gf = g_r[l] * g.color[0]
-                    + g_g[l] * g.color[1]
-                    + g_b[l] * g.color[2]
-                    + g_a[l]
-                    + g_d[l] * d
-                    + g_nx[l] * g.normal[0]
-                    + g_ny[l] * g.normal[1]
-                    + g_nz[l] * g.normal[2];
-                let d_alpha = t_i * gf - suffix[l] / one_minus;
-                let wa = if active { w } else { 0.0 };
-                suffix[l] += wa * gf;
-                t_row[l] = if active { t_i } else { t_row[l] };
-                acc.col[0][l] += wa * g_r[l];
-                acc.col[1][l] += wa * g_g[l];
-                acc.col[2][l] += wa * g_b[l];
+                let nr = g.nr[0] * u + nr_row;
+                let (d, ok) = depth_at(g, nr, rays.rnorm[row][c], rp);
+                let (g_r, g_g, g_b) = (s.g_rgb[0][row][c], s.g_rgb[1][row][c], s.g_rgb[2][row][c]);
+                let (g_nx, g_ny, g_nz) = (
+                    s.g_normal[0][row][c],
+                    s.g_normal[1][row][c],
+                    s.g_normal[2][row][c],
+                );
+                let (g_a, g_d) = (s.g_alpha[row][c], s.g_depth[row][c]);
+                let gf = g_r * g.color[0]
+                    + g_g * g.color[1]
+                    + g_b * g.color[2]
+                    + g_a
+                    + g_d * d
+                    + g_nx * g.normal[0]
+                    + g_ny * g.normal[1]
+                    + g_nz * g.normal[2];
+                let suffix = s.suffix[row][c];
+                let d_alpha = t_i * gf - suffix / one_minus;
+                let wa = active.keep(w);
+                s.suffix[row][c] = suffix + wa * gf;
+                s.t[row][c] = active.select(t_i, s.t[row][c]);
+                acc.col[0][c] += wa * g_r;
+                acc.col[1][c] += wa * g_g;
+                acc.col[2][c] += wa * g_b;
                 // d = n·p / n·r: ∂d/∂p = n/(n·r), ∂d/∂n = (p − d r)/(n·r).
-                let ddw = wa * g_d[l];
-                let q = if ok { ddw / nr } else { 0.0 };
-                acc.dp[l] += q;
-                acc.n[0][l] += wa * g_nx[l] - q * d * rays.rx[l];
-                acc.n[1][l] += wa * g_ny[l] - q * d * ry;
-                acc.n[2][l] += wa * g_nz[l] - q * d;
-                acc.dz[l] += if ok { 0.0 } else { ddw };
+                let ddw = wa * g_d;
+                let q = ok.keep(ddw / nr);
+                acc.dp[c] += q;
+                acc.n[0][c] += wa * g_nx - q * d * rays.rx[c];
+                acc.n[1][c] += wa * g_ny - q * d * ry;
+                acc.n[2][c] += wa * g_nz - q * d;
+                acc.dz[c] += (!ok).keep(ddw);
                 // The α cap passes no gradient to o or σ.
-                let unclamped = active & (raw <= ALPHA_MAX);
-                let da = if unclamped { d_alpha } else { 0.0 };
-                acc.op[l] += da * gv;
+                let unclamped = active & raw.le(F8::splat(ALPHA_MAX));
+                let da = unclamped.keep(d_alpha);
+                acc.op[c] += da * gv;
                 // α = o·exp(−σ) ⇒ ∂α/∂σ = −α.
                 let ds = -da * alpha;
-                acc.m0[l] += ds * (ca * dx + cb * dy);
-                acc.m1[l] += ds * (cb * dx + cc * dy);
-                acc.c0[l] += ds * 0.5 * dx * dx;
-                acc.c1[l] += ds * dx * dy;
-                acc.c2[l] += ds * 0.5 * dy * dy;
+                acc.m0[c] += ds * (ca * dx + cb * dy);
+                acc.m1[c] += ds * (cb * dx + cc * dy);
+                acc.c0[c] += ds * 0.5 * dx * dx;
+                acc.c1[c] += ds * dx * dy;
+                acc.c2[c] += ds * 0.5 * dy * dy;
             }
         }
         grads[k] = ProjectedGrad {
@@ -537,11 +590,11 @@ mod tests {
     fn fast_exp_is_accurate_where_it_matters() {
         let mut x = -20.0f32;
         while x <= 0.0 {
-            let (a, b) = (fast_exp(x), x.exp());
+            let (a, b) = (fast_exp(F8::splat(x)).0[0], x.exp());
             assert!((a - b).abs() <= 4.0 * f32::EPSILON * b, "{x}: {a} vs {b}");
             x += 1e-3;
         }
-        assert!(fast_exp(-200.0) < 1e-30);
-        assert_eq!(fast_exp(0.0), 1.0);
+        assert!(fast_exp(F8::splat(-200.0)).0[0] < 1e-30);
+        assert_eq!(fast_exp(F8::splat(0.0)).0[0], 1.0);
     }
 }

@@ -22,6 +22,7 @@
 pub mod bin;
 pub mod composite;
 pub mod cpu;
+pub mod lanes;
 pub mod project;
 pub mod scenes;
 
