@@ -9,7 +9,7 @@
 //! engine was faster. `--gpu-only` skips the CPU engine.
 
 use urbangs_engine::bench::{random_output_grads, time_forward_backward, workloads};
-use urbangs_engine::raster::CpuRasterizer;
+use urbangs_engine::raster::{CpuRasterizer, RenderOptions};
 use urbangs_wgpu::{GpuDevice, WgpuRasterizer};
 
 fn main() {
@@ -54,10 +54,19 @@ fn main() {
         if !gpu_only {
             rows.push((
                 "cpu",
-                time_forward_backward(&CpuRasterizer, &work, &grads, reps),
+                time_forward_backward(
+                    &CpuRasterizer,
+                    &work,
+                    &grads,
+                    reps,
+                    &RenderOptions::default(),
+                ),
             ));
         }
-        rows.push(("wgpu", time_forward_backward(&gpu, &work, &grads, reps)));
+        rows.push((
+            "wgpu",
+            time_forward_backward(&gpu, &work, &grads, reps, &RenderOptions::default()),
+        ));
         let (w, h) = (work.camera.intrinsics.width, work.camera.intrinsics.height);
         for (engine, timing) in rows {
             match timing {

@@ -50,7 +50,7 @@ fn run(work: &Workload, reps: usize) {
     let pairs = ctx.pixel_pairs();
     let intersections = ctx.intersections();
     drop((out, ctx, gg));
-    let t = time_forward_backward(&CpuRasterizer, work, &grads, reps).unwrap();
+    let t = time_forward_backward(&CpuRasterizer, work, &grads, reps, &opts).unwrap();
     let (f, b) = (t.forward_ms, t.backward_ms);
     let (cf, cb) = (t.forward_cpu_ms, t.backward_cpu_ms);
     println!(

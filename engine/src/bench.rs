@@ -118,22 +118,22 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// Times `reps` forward + backward passes of `r` on `work` (after one
-/// untimed warm-up pass) with the default render options.
+/// untimed warm-up pass) with render options `opts`.
 pub fn time_forward_backward<R: Rasterizer>(
     r: &R,
     work: &Workload,
     grads: &OutputGrads,
     reps: usize,
+    opts: &RenderOptions,
 ) -> Result<Timing, RasterError> {
     let (g, cam) = (&work.gaussians, &work.camera);
-    let opts = RenderOptions::default();
-    let (_, ctx) = r.forward(g, cam, &opts)?;
+    let (_, ctx) = r.forward(g, cam, opts)?;
     r.backward(g, &ctx, grads)?;
     let reps = reps.clamp(1, work.max_reps);
     let (mut tf, mut tb, mut cf, mut cb) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for _ in 0..reps {
         let (c0, t0) = (cpu_seconds(), Instant::now());
-        let (out, ctx) = r.forward(g, cam, &opts)?;
+        let (out, ctx) = r.forward(g, cam, opts)?;
         let (c1, t1) = (cpu_seconds(), Instant::now());
         let gg = r.backward(g, &ctx, grads)?;
         let (c2, t2) = (cpu_seconds(), Instant::now());
