@@ -211,12 +211,14 @@ impl Adam {
             inv_bc1: (1.0 / bc1) as f32,
             inv_sqrt_bc2: (1.0 / bc2.sqrt()) as f32,
         };
+        let sh_rates: Vec<f32> = (0..sw)
+            .map(|slot| if slot < 3 { lr.sh_dc } else { lr.sh_rest })
+            .collect();
         update(
             &mut model.means,
             &mut self.means,
             grads.means,
-            3,
-            &|_| lr.means,
+            &[lr.means; 3],
             frozen,
             &k,
         );
@@ -224,8 +226,7 @@ impl Adam {
             &mut model.log_scales,
             &mut self.log_scales,
             grads.log_scales,
-            3,
-            &|_| lr.log_scales,
+            &[lr.log_scales; 3],
             frozen,
             &k,
         );
@@ -233,8 +234,7 @@ impl Adam {
             &mut model.quats,
             &mut self.quats,
             grads.quats,
-            4,
-            &|_| lr.quats,
+            &[lr.quats; 4],
             frozen,
             &k,
         );
@@ -242,20 +242,11 @@ impl Adam {
             &mut model.opacity_logits,
             &mut self.opacity_logits,
             grads.opacity_logits,
-            1,
-            &|_| lr.opacity,
+            &[lr.opacity; 1],
             frozen,
             &k,
         );
-        update(
-            &mut model.sh,
-            &mut self.sh,
-            grads.sh,
-            sw,
-            &|slot| if slot < 3 { lr.sh_dc } else { lr.sh_rest },
-            frozen,
-            &k,
-        );
+        update(&mut model.sh, &mut self.sh, grads.sh, &sh_rates, frozen, &k);
         Ok(())
     }
 
@@ -296,35 +287,47 @@ struct Coeffs {
     inv_sqrt_bc2: f32,
 }
 
-/// Adam on one buffer of `width` values per Gaussian; `lr(slot)` gives the
+/// Gaussians per parallel task: one task per Gaussian drowned the update in
+/// scheduling (11 % of a training step at 100k Gaussians).
+const UPDATE_BLOCK: usize = 1024;
+
+/// Adam on one buffer of `lr.len()` values per Gaussian; `lr[slot]` is the
 /// learning rate of a slot within a Gaussian's block.
 fn update(
     params: &mut [f32],
     state: &mut Moments,
     grads: &[f32],
-    width: usize,
-    lr: &(dyn Fn(usize) -> f32 + Sync),
+    lr: &[f32],
     frozen: Option<&[bool]>,
     k: &Coeffs,
 ) {
+    let width = lr.len();
     if width == 0 {
         return;
     }
+    let block = width * UPDATE_BLOCK;
     params
-        .par_chunks_mut(width)
-        .zip(state.m.par_chunks_mut(width))
-        .zip(state.v.par_chunks_mut(width))
-        .zip(grads.par_chunks(width))
+        .par_chunks_mut(block)
+        .zip(state.m.par_chunks_mut(block))
+        .zip(state.v.par_chunks_mut(block))
+        .zip(grads.par_chunks(block))
         .enumerate()
-        .for_each(|(i, (((p, m), v), g))| {
-            if frozen.is_some_and(|f| f[i]) {
-                return;
-            }
-            for s in 0..width {
-                m[s] = k.beta1 * m[s] + (1.0 - k.beta1) * g[s];
-                v[s] = k.beta2 * v[s] + (1.0 - k.beta2) * g[s] * g[s];
-                let denom = v[s].sqrt() * k.inv_sqrt_bc2 + k.eps;
-                p[s] -= lr(s) * k.inv_bc1 * m[s] / denom;
+        .for_each(|(b, (((p, m), v), g))| {
+            let gaussians = p
+                .chunks_exact_mut(width)
+                .zip(m.chunks_exact_mut(width))
+                .zip(v.chunks_exact_mut(width))
+                .zip(g.chunks_exact(width));
+            for (j, (((p, m), v), g)) in gaussians.enumerate() {
+                if frozen.is_some_and(|f| f[b * UPDATE_BLOCK + j]) {
+                    continue;
+                }
+                for s in 0..width {
+                    m[s] = k.beta1 * m[s] + (1.0 - k.beta1) * g[s];
+                    v[s] = k.beta2 * v[s] + (1.0 - k.beta2) * g[s] * g[s];
+                    let denom = v[s].sqrt() * k.inv_sqrt_bc2 + k.eps;
+                    p[s] -= lr[s] * k.inv_bc1 * m[s] / denom;
+                }
             }
         });
 }
