@@ -1,9 +1,10 @@
 //! The trainer on the `tiny` synthetic city (built in memory from the
 //! engine, at half resolution so a run takes seconds, with the sky
 //! Gaussians the train stage adds in coarse mode, unseen directions filled
-//! within 60°): it fits the views, and the UrbanGS regulariser gives better
-//! geometry than RGB-only training of the same length (the paper's claim,
-//! measured against the exact depth).
+//! within 60°): a 1500-iteration run reaches the 22 dB test-PSNR
+//! floor, and the UrbanGS regulariser gives better geometry than RGB-only
+//! training of the same length (the paper's claim, measured against the
+//! exact depth, at 500 iterations).
 
 mod train_support;
 
@@ -13,7 +14,10 @@ use urbangs_engine::train::sky::SkyLayout;
 use urbangs_engine::train::trainer::{TrainConfig, Trainer};
 use urbangs_engine::train::views::downscale;
 
+/// Length of the geometry comparison (two runs).
 const ITERATIONS: u64 = 500;
+/// Length of the run held to the PSNR floor.
+const FLOOR_ITERATIONS: u64 = 1500;
 /// The held-out orbit view looks where no training view does: its sky is
 /// only there when unseen directions are filled (`--sky-fill-deg`).
 const SKY_FILL_DEG: f64 = 60.0;
@@ -38,9 +42,14 @@ fn data() -> (train_support::SynthData, BackgroundSphere) {
     (d, sky)
 }
 
-fn train(d: &train_support::SynthData, sky: BackgroundSphere, regularised: bool) -> Trainer {
+fn train(
+    d: &train_support::SynthData,
+    sky: BackgroundSphere,
+    regularised: bool,
+    iterations: u64,
+) -> Trainer {
     let mut cfg = TrainConfig {
-        iterations: ITERATIONS,
+        iterations,
         ..TrainConfig::default()
     };
     cfg.densify.max_gaussians = 8000 + d.init.len();
@@ -62,8 +71,8 @@ fn train(d: &train_support::SynthData, sky: BackgroundSphere, regularised: bool)
 #[test]
 fn regulariser_fits_the_views_and_beats_rgb_only_geometry() {
     let (d, sky) = data();
-    let full = train(&d, sky, true);
-    let rgb = train(&d, sky, false);
+    let full = train(&d, sky, true, ITERATIONS);
+    let rgb = train(&d, sky, false, ITERATIONS);
     let err_full = train_support::median_depth_error(&full, &d.test, &d.test_depth);
     let err_rgb = train_support::median_depth_error(&rgb, &d.test, &d.test_depth);
     let psnr = |t: &Trainer, v| train_support::mean_psnr(t, v);
@@ -114,4 +123,20 @@ fn regulariser_fits_the_views_and_beats_rgb_only_geometry() {
         skyline.iter().all(|&p| p >= 15.0),
         "skyline test views: PSNR {skyline:?}"
     );
+}
+
+/// The floor: test PSNR ≥ 22 dB on the tiny city within a CI-sized
+/// run. Measured (regularised, seed 0, 2-core AVX2 VM): 22.63 dB mean over
+/// the three test views (25.21 / 24.16 / 18.52 dB, the last the orbit view's
+/// unseen sky); seed 1 gives 22.77 dB; 500 iterations give 19.8 dB. At 1500 iterations the
+/// regulariser's depth advantage shrinks (median error 4.32 m vs 4.79 m
+/// RGB-only, against 2.87 vs 4.94 m at 500), which is why the geometry test
+/// above runs the shorter schedule.
+#[test]
+fn tiny_city_reaches_the_psnr_floor() {
+    let (d, sky) = data();
+    let full = train(&d, sky, true, FLOOR_ITERATIONS);
+    let psnr = train_support::mean_psnr(&full, &d.test);
+    eprintln!("{FLOOR_ITERATIONS} iterations: test PSNR {psnr:.2} dB");
+    assert!(psnr >= 22.0, "tiny city test PSNR {psnr:.2} dB < 22 dB");
 }
