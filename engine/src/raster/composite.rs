@@ -1,12 +1,13 @@
 //! Per-tile alpha compositing, forward and backward.
 //!
 //! Loops run Gaussian-major: for each Gaussian of the tile's depth-sorted
-//! list, each tile row its culling ellipse crosses is processed in
+//! list, each tile row its culling rectangle crosses is processed in
 //! eight-pixel chunks ([`F8`] vectors, one lane per pixel column; state in
 //! tile-sized structure-of-arrays on the stack). A chunk is skipped when the
-//! ellipse's chord on that row misses it, when all its pixels have stopped
-//! (forward) or when none of them reached this entry (backward); the same
-//! tests run in both passes, so they agree on every pixel. The kernels are
+//! rectangle misses it, when all its pixels have stopped (forward) or when
+//! none of them reached this entry (backward). (Culling chunks by the
+//! ellipse's chord on each row as well cost as much as it saved on a trained
+//! lund_door model.) The kernels are
 //! compiled once generically and once with AVX2/AVX-512 enabled, picked at
 //! run time; the lane types give the same bits on each.
 //!
@@ -222,34 +223,12 @@ fn rows(g: &Projected, b: [usize; 4]) -> Option<(usize, usize)> {
     (x0 <= x1 && y0 <= y1).then_some((y0 - b[1], y1 - b[1]))
 }
 
-/// Chunks of the tile row at pixel-centre offset `dy = mean_y − v` that the
-/// ellipse `σ ≤ reach` crosses (its chord, widened by a pixel each side,
-/// within the culling rectangle): `first..end` of `0..C`.
-// The negated comparison is deliberate: it also rejects NaN.
-#[allow(clippy::neg_cmp_op_on_partial_ord)]
+/// Chunks of tile `b`'s rows that `g`'s rectangle touches: `first..end`
+/// of `0..C` (a small Gaussian often covers one of a row's two chunks).
 #[inline(always)]
-fn row_chunks(g: &Projected, b: [usize; 4], dy: f32) -> (usize, usize) {
+fn chunks(g: &Projected, b: [usize; 4]) -> (usize, usize) {
     let lo = (g.rect[0] as usize).max(b[0]) - b[0];
     let hi = (g.rect[2] as usize).min(b[2]) - b[0];
-    let [a, bc, c] = g.conic;
-    // a·dx² + 2b·dx·dy + c·dy² = 2·reach on this row: dx = (−b·dy ± √disc)/a.
-    let disc = 2.0 * a * g.reach - dy * dy * (a * c - bc * bc);
-    let (lo, hi) = if a > 0.0 && disc.is_finite() {
-        if disc < 0.0 {
-            return (0, 0);
-        }
-        let half = disc.sqrt() / a;
-        // Lane of pixel centre u: u − 0.5 − b[0]; u = mean_x − dx.
-        let centre = g.mean2d[0] + bc * dy / a - 0.5 - b[0] as f32;
-        let first = (centre - half - 1.0).max(lo as f32);
-        let last = (centre + half + 1.0).min(hi as f32);
-        if !(first <= last) {
-            return (0, 0);
-        }
-        (first as usize, last as usize)
-    } else {
-        (lo, hi)
-    };
     (lo / W, hi / W + 1)
 }
 
@@ -323,6 +302,7 @@ fn forward_impl(
             stats[k] = EntryStats::default();
             continue;
         };
+        let (c0, c1) = chunks(g, b);
         let k1 = U8::splat(k as u32 + 1);
         let mut hits = U8::default();
         // Per-lane sums: an in-order float sum would serialise the lanes.
@@ -330,7 +310,6 @@ fn forward_impl(
         for row in r0..=r1 {
             let v = (b[1] + row) as f32 + 0.5;
             let dy = g.mean2d[1] - v;
-            let (c0, c1) = row_chunks(g, b, dy);
             let nr_row = g.nr[1] * v + g.nr[2];
             for c in c0..c1 {
                 let done = s.done[row][c];
@@ -502,14 +481,13 @@ fn backward_impl(
             continue;
         };
         let [ca, cb, cc] = g.conic;
+        let (c0, c1) = chunks(g, b);
         let k1 = k as u32 + 1;
         let mut acc = Acc::default();
         for row in r0..=r1 {
             let v = (b[1] + row) as f32 + 0.5;
             let ry = (v - rp.cy) / rp.fy;
-            let dy_s = g.mean2d[1] - v;
-            let dy = F8::splat(dy_s);
-            let (c0, c1) = row_chunks(g, b, dy_s);
+            let dy = F8::splat(g.mean2d[1] - v);
             let nr_row = g.nr[1] * v + g.nr[2];
             for c in c0..c1 {
                 if k1 > s.last_max[row][c] {

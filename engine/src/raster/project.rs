@@ -57,7 +57,7 @@ impl CameraF32 {
     }
 }
 
-/// What compositing needs of one projected Gaussian (packed, 76 bytes).
+/// What compositing needs of one projected Gaussian (packed, 72 bytes).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 #[repr(C)]
 pub struct Projected {
@@ -77,8 +77,6 @@ pub struct Projected {
     pub z: f32,
     /// Inclusive pixel rectangle `x0, y0, x1, y1` outside which `α < 1/255`.
     pub rect: [u16; 4],
-    /// Culling ellipse `σ ≤ reach` (the rectangle is its bounding box).
-    pub reach: f32,
 }
 
 /// Projects Gaussian `i`. Returns `None` when it cannot contribute to any
@@ -143,7 +141,6 @@ pub fn project_one(
             nr,
             z: p.z,
             rect,
-            reach: 0.5 * k * k,
         },
         ex.max(ey),
     ))
