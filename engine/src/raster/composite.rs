@@ -5,11 +5,11 @@
 //! eight-pixel chunks ([`F8`] vectors, one lane per pixel column; state in
 //! tile-sized structure-of-arrays on the stack). A chunk is skipped when the
 //! rectangle misses it, when all its pixels have stopped (forward) or when
-//! none of them reached this entry (backward). (Culling chunks by the
-//! ellipse's chord on each row as well cost as much as it saved on a trained
-//! lund_door model.) The kernels are
-//! compiled once generically and once with AVX2/AVX-512 enabled, picked at
-//! run time; the lane types give the same bits on each.
+//! none of them reached this entry (backward); culling by the ellipse's
+//! chord on each row as well cost as much as it saved on a trained lund_door
+//! model. The kernels are compiled once generically and once with
+//! AVX2/AVX-512 enabled, picked at run time; the lane types give the same
+//! bits on each.
 //!
 //! The backward pass walks the list in reverse and reconstructs each
 //! pixel's transmittance by division (as INRIA's does), so nothing per
@@ -108,6 +108,8 @@ pub struct PixelGrad {
 /// Pixels per tile row, and eight-lane chunks per row.
 const L: usize = TILE;
 const C: usize = L / W;
+// `hsum` adds the two chunks of a row first, as the old 16-lane kernels did.
+const _: () = assert!(C == 2);
 
 /// One tile row of per-pixel values.
 type Row = [F8; C];
@@ -196,8 +198,9 @@ impl TileRays {
 }
 
 /// How far ahead in a tile's list the kernels prefetch: entries point all
-/// over the depth-sorted array, so without it nearly every entry starts with
-/// a cache miss (15 % of the forward pass on a 100k-Gaussian model).
+/// over the depth-sorted array, so nearly every entry started with a cache
+/// miss (with the prefetch the forward pass of a 100k-Gaussian model takes
+/// 12 % less CPU time).
 const PREFETCH_AHEAD: usize = 4;
 
 /// Hints the CPU to load `v` into cache (no effect on results).
@@ -346,7 +349,7 @@ fn forward_impl(
         }
         stats[k] = EntryStats {
             hits: hits.sum(),
-            significance: (sig[0] + sig[1]).sum(),
+            significance: hsum(&sig),
         };
         if n_done == live {
             for st in &mut stats[k + 1..] {

@@ -1,11 +1,12 @@
 //! Eight-lane vectors for the compositing kernels, on stable Rust.
 //!
 //! Each operation is a fixed eight-iteration loop over an aligned array,
-//! which LLVM's straight-line (SLP) vectoriser turns into one AVX
-//! instruction (two SSE ones in the baseline build). Writing the kernels in
-//! these types, rather than as one long per-pixel loop left to the loop
-//! vectoriser, is what makes them vector code on every target: the loop
-//! vectoriser kept the AVX2 build of the old kernels scalar.
+//! which LLVM's straight-line (SLP) vectoriser turns into AVX instructions
+//! (SSE ones in the baseline build). Writing the kernels in these types,
+//! rather than as one long per-pixel loop left to the loop vectoriser, is
+//! what makes them vector code on every target: the loop vectoriser kept the
+//! AVX2 build of the old kernels scalar. (The SLP vectoriser still splits
+//! the forward kernel's α evaluation into two four-lane halves under AVX2.)
 //!
 //! Lanes are independent IEEE operations in a fixed order and nothing is
 //! fused, so every instruction set gives the same bits.
@@ -158,8 +159,6 @@ impl U8 {
 }
 
 impl M8 {
-    /// All lanes false.
-    pub const NONE: M8 = M8([0; W]);
     /// All lanes true.
     pub const ALL: M8 = M8([u32::MAX; W]);
 
@@ -191,11 +190,6 @@ impl M8 {
     #[inline(always)]
     pub fn ones(self) -> U8 {
         U8(map(self.0, |m| m & 1))
-    }
-
-    #[inline(always)]
-    pub fn any(self) -> bool {
-        self.0.into_iter().fold(0, |a, m| a | m) != 0
     }
 }
 
