@@ -168,6 +168,8 @@ struct TileRays {
     u: Row,
     /// `(u − cx)/fx` of each column.
     rx: Row,
+    /// `(v − cy)/fy` of each row.
+    ry: [f32; L],
     /// `|r|` per pixel.
     rnorm: [Row; L],
 }
@@ -178,6 +180,7 @@ impl TileRays {
         let mut t = TileRays {
             u: [F8::default(); C],
             rx: [F8::default(); C],
+            ry: [0.0; L],
             rnorm: [[F8::splat(1.0); C]; L],
         };
         for l in 0..L {
@@ -187,6 +190,7 @@ impl TileRays {
         }
         for row in 0..L {
             let ry = ((b[1] + row) as f32 + 0.5 - rp.cy) / rp.fy;
+            t.ry[row] = ry;
             for l in 0..L {
                 let (c, i) = (l / W, l % W);
                 let rx = t.rx[c].0[i];
@@ -216,23 +220,16 @@ fn prefetch<T>(v: &T) {
     let _ = v;
 }
 
-/// Rows of tile `b` touched by `g`'s rectangle (relative to the tile).
+/// Where `g`'s rectangle meets tile `b`: rows `r0..=r1` (relative to the
+/// tile) and eight-pixel chunks `c0..c1` of those rows (a small Gaussian
+/// often covers one of a row's two chunks); `None` when it misses the tile.
 #[inline(always)]
-fn rows(g: &Projected, b: [usize; 4]) -> Option<(usize, usize)> {
+fn footprint(g: &Projected, b: [usize; 4]) -> Option<[usize; 4]> {
     let x0 = (g.rect[0] as usize).max(b[0]);
     let x1 = (g.rect[2] as usize).min(b[2]);
     let y0 = (g.rect[1] as usize).max(b[1]);
     let y1 = (g.rect[3] as usize).min(b[3]);
-    (x0 <= x1 && y0 <= y1).then_some((y0 - b[1], y1 - b[1]))
-}
-
-/// Chunks of tile `b`'s rows that `g`'s rectangle touches: `first..end`
-/// of `0..C` (a small Gaussian often covers one of a row's two chunks).
-#[inline(always)]
-fn chunks(g: &Projected, b: [usize; 4]) -> (usize, usize) {
-    let lo = (g.rect[0] as usize).max(b[0]) - b[0];
-    let hi = (g.rect[2] as usize).min(b[2]) - b[0];
-    (lo / W, hi / W + 1)
+    (x0 <= x1 && y0 <= y1).then(|| [y0 - b[1], y1 - b[1], (x0 - b[0]) / W, (x1 - b[0]) / W + 1])
 }
 
 /// Per-pixel forward state of one tile (structure of arrays, `[row][chunk]`).
@@ -301,11 +298,10 @@ fn forward_impl(
             prefetch(&sorted[ahead as usize]);
         }
         let g = &sorted[gi as usize];
-        let Some((r0, r1)) = rows(g, b) else {
+        let Some([r0, r1, c0, c1]) = footprint(g, b) else {
             stats[k] = EntryStats::default();
             continue;
         };
-        let (c0, c1) = chunks(g, b);
         let k1 = U8::splat(k as u32 + 1);
         let mut hits = U8::default();
         // Per-lane sums: an in-order float sum would serialise the lanes.
@@ -479,17 +475,16 @@ fn backward_impl(
             prefetch(&sorted[list[ahead] as usize]);
         }
         let g = &sorted[list[k] as usize];
-        let Some((r0, r1)) = rows(g, b) else {
+        let Some([r0, r1, c0, c1]) = footprint(g, b) else {
             grads[k] = ProjectedGrad::default();
             continue;
         };
         let [ca, cb, cc] = g.conic;
-        let (c0, c1) = chunks(g, b);
         let k1 = k as u32 + 1;
         let mut acc = Acc::default();
         for row in r0..=r1 {
             let v = (b[1] + row) as f32 + 0.5;
-            let ry = (v - rp.cy) / rp.fy;
+            let ry = rays.ry[row];
             let dy = F8::splat(g.mean2d[1] - v);
             let nr_row = g.nr[1] * v + g.nr[2];
             for c in c0..c1 {
