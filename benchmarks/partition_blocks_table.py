@@ -3,8 +3,8 @@
 
 Usage: partition_blocks_table.py PRESET SPLIT COARSE LABEL=RECORD.json ...
 (SPLIT describes how refine iterations were set, e.g. "40 per view".)
-Per configuration: refined blocks, their refine iterations (from each
-block's train_stats.json), merged test PSNR, seam band vs away
+Per configuration: refined blocks, their training views and refine
+iterations (from each block's train_stats.json), merged test PSNR, seam band vs away
 PSNR, mesh F1, elapsed wall time of the configuration's run (its own
 stages partition → report; the prefix is cached) and the summed refine job
 time, and
@@ -22,6 +22,14 @@ def fmt(v, digits=2):
     return "—" if v is None else f"{v:.{digits}f}"
 
 
+def span(values):
+    """'—', 'v' or 'min–max' of a list of integers."""
+    if not values:
+        return "—"
+    lo, hi = min(values), max(values)
+    return str(lo) if lo == hi else f"{lo}–{hi}"
+
+
 def main():
     preset, split, coarse = sys.argv[1:4]
     rows = []
@@ -35,18 +43,18 @@ def main():
         m = json.loads((Path(metrics_job["artifact"]) / "metrics.json").read_text())
         seams = m.get("seams") or {}
         rss = [j["peak_rss_kib"] / 1024 for j in refine if j.get("peak_rss_kib")]
-        its = [
-            json.loads((Path(j["artifact"]) / "train_stats.json").read_text())["iterations"]
+        stats = [
+            json.loads((Path(j["artifact"]) / "train_stats.json").read_text())
             for j in refine
         ]
-        its_cell = "—" if not its else (
-            str(its[0]) if min(its) == max(its) else f"{min(its)}–{max(its)}"
-        )
+        views_cell = span([s["train_views"] for s in stats])
+        its_cell = span([s["iterations"] for s in stats])
         elapsed = (rec.get("finished_unix") or 0) - rec["started_unix"]
         rows.append(
-            "| {} | {} | {} | {} | {} | {} / {} | {} | {} | {} | {} / {} | {} |".format(
+            "| {} | {} | {} | {} | {} | {} | {} / {} | {} | {} | {} | {} / {} | {} |".format(
                 label,
                 len(refine),
+                views_cell,
                 its_cell,
                 fmt(m.get("psnr")),
                 fmt(m.get("ssim"), 3),
@@ -65,10 +73,10 @@ def main():
         f"generated {datetime.now():%Y-%m-%d %H:%M}.\n"
     )
     print(
-        "| blocks | refined | refine iterations per block | test PSNR | SSIM | seam PSNR band / away | F1 | stage wall s "
+        "| blocks | refined | training views per block | refine iterations per block | test PSNR | SSIM | seam PSNR band / away | F1 | stage wall s "
         "(partition→report, elapsed) | refine wall s (summed) | block peak RSS MiB max / mean | #GS |"
     )
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     print("\n".join(rows))
 
 

@@ -44,23 +44,6 @@ pub struct PlanResult {
     pub contracted_cameras: Vec<DVec3>,
 }
 
-/// Per-axis `q` and `1 − q` quantiles, the robust extent of a point set.
-fn robust_bounds(points: &[DVec3], q: f64) -> (DVec3, DVec3) {
-    if points.is_empty() {
-        return (DVec3::splat(-1.0), DVec3::ONE);
-    }
-    let mut lo = DVec3::ZERO;
-    let mut hi = DVec3::ZERO;
-    for axis in 0..3 {
-        let mut v: Vec<f64> = points.iter().map(|p| p[axis]).collect();
-        v.sort_by(f64::total_cmp);
-        let at = |f: f64| v[((v.len() - 1) as f64 * f).round() as usize];
-        lo[axis] = at(q);
-        hi[axis] = at(1.0 - q);
-    }
-    (lo, hi)
-}
-
 /// Plans the partition of `gaussians` for training `cameras`.
 /// `up` is the scene's estimated up direction in world coordinates.
 pub fn plan(
@@ -93,8 +76,10 @@ pub fn plan(
             }
             Contraction::new(DVec3::from_array(lo), DVec3::from_array(hi))
         }
-        None => Contraction::from_cameras(&local_centres, robust_bounds(&local_means, 0.05)),
-    };
+        None => Contraction::from_cameras(&local_centres, &local_means),
+    }
+    // A ground-plane grid contracts in the ground plane (see `contraction`).
+    .over_axes(params.block_dim.len().clamp(2, 3));
     let contracted_gaussians: Vec<DVec3> = local_means
         .iter()
         .map(|&p| contraction.contract(p))
@@ -149,9 +134,13 @@ mod tests {
 
     /// A nadir camera at `(x, y, 10)` looking down −z (world z is up).
     fn nadir(x: f64, y: f64) -> Camera {
+        nadir_at(x, y, 10.0)
+    }
+
+    fn nadir_at(x: f64, y: f64, z: f64) -> Camera {
         // Camera axes in world: x right = +X, y down = −Y, z forward = −Z.
         let r = DMat3::from_cols(DVec3::X, -DVec3::Y, -DVec3::Z).transpose();
-        let c = DVec3::new(x, y, 10.0);
+        let c = DVec3::new(x, y, z);
         Camera {
             intrinsics: Intrinsics {
                 width: 32,
@@ -232,6 +221,28 @@ mod tests {
                 assert_eq!(r.layout.block_of(p), j);
             }
         }
+    }
+
+    #[test]
+    fn a_flight_layer_far_above_the_ground_still_spreads_a_3x3_grid() {
+        // Survey cameras in a layer 0.4 m thick, 10 m above the ground: the
+        // default box is 0.4 m high on the cameras alone. The uniform 3×3
+        // edges sit at ±2 m, so the centre block holds the 4 × 4 Gaussians
+        // within them and every block owns some.
+        let g = ground_grid();
+        let cams: Vec<Camera> = (0..9)
+            .map(|k| {
+                let (x, y) = ((k % 3) as f64 * 6.0 - 6.0, (k / 3) as f64 * 6.0 - 6.0);
+                nadir_at(x, y, if k % 2 == 0 { 9.8 } else { 10.2 })
+            })
+            .collect();
+        let mut p = params(false);
+        p.block_dim = vec![3, 3];
+        let r = run(&g, &cams, &p).unwrap();
+        let owned: Vec<usize> = r.members.iter().map(|m| m.owned.len()).collect();
+        assert_eq!(owned[4], 16, "centre block: {owned:?}");
+        assert!(owned.iter().all(|&n| n > 0), "{owned:?}");
+        assert!(r.layout.contraction.aabb_min[2] <= 0.0);
     }
 
     #[test]
