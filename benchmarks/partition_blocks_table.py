@@ -2,7 +2,10 @@
 """The block-count table from run records (see partition_blocks.sh).
 
 Usage: partition_blocks_table.py PRESET SPLIT COARSE LABEL=RECORD.json ...
-(SPLIT describes how refine iterations were set, e.g. "40 per view".)
+       [baseline-LABEL=METRICS.json ...]
+(SPLIT describes how refine iterations were set, e.g. "40 per view"; a
+baseline is the one-block model's metrics.json scored over LABEL's plan,
+the seam band/away of the same pixels without a partition.)
 Per configuration: refined blocks, their training views and refine
 iterations (from each block's train_stats.json), merged test PSNR, seam band vs away
 PSNR, mesh F1, elapsed wall time of the configuration's run (its own
@@ -33,8 +36,17 @@ def span(values):
 def main():
     preset, split, coarse = sys.argv[1:4]
     rows = []
+    baselines = {}
+    configs = []
     for arg in sys.argv[4:]:
         label, path = arg.split("=", 1)
+        if label.startswith("baseline-"):
+            seams = json.loads(Path(path).read_text()).get("seams") or {}
+            baselines[label[len("baseline-"):]] = seams
+        else:
+            configs.append((label, path))
+    for label, path in configs:
+        base = baselines.get(label, {})
         rec = json.loads(Path(path).read_text())
         jobs = rec["jobs"]
         own = [j for j in jobs if j["stage"] in OWN and j["state"] == "executed"]
@@ -51,7 +63,7 @@ def main():
         its_cell = span([s["iterations"] for s in stats])
         elapsed = (rec.get("finished_unix") or 0) - rec["started_unix"]
         rows.append(
-            "| {} | {} | {} | {} | {} | {} | {} / {} | {} | {} | {} | {} / {} | {} |".format(
+            "| {} | {} | {} | {} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} / {} | {} |".format(
                 label,
                 len(refine),
                 views_cell,
@@ -60,6 +72,8 @@ def main():
                 fmt(m.get("ssim"), 3),
                 fmt(seams.get("psnr_band")),
                 fmt(seams.get("psnr_away")),
+                fmt(base.get("psnr_band")),
+                fmt(base.get("psnr_away")),
                 fmt(m.get("f1"), 3),
                 fmt(elapsed, 0),
                 fmt(sum(j["wall_s"] for j in refine), 0),
@@ -73,10 +87,10 @@ def main():
         f"generated {datetime.now():%Y-%m-%d %H:%M}.\n"
     )
     print(
-        "| blocks | refined | training views per block | refine iterations per block | test PSNR | SSIM | seam PSNR band / away | F1 | stage wall s "
+        "| blocks | refined | training views per block | refine iterations per block | test PSNR | SSIM | seam PSNR band / away | same pixels, 1x1 model | F1 | stage wall s "
         "(partition→report, elapsed) | refine wall s (summed) | block peak RSS MiB max / mean | #GS |"
     )
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| --- |" + " ---: |" * 12)
     print("\n".join(rows))
 
 
