@@ -80,8 +80,9 @@ stages:
 
   metrics:
     run: metrics
-    # plan: the seamlessness check (PSNR along block boundaries vs away).
-    inputs: {model: merge, mesh: mesh, scene: import, plan: partition}
+    # plan: the seamlessness check (PSNR along block boundaries vs away);
+    # reference: the same pixels on the model the blocks started from.
+    inputs: {model: merge, mesh: mesh, scene: import, plan: partition, reference: sagp}
 
   # The page of the run: the run record comes from the runner; `urbangs
   # report --workspace DIR` regenerates it.

@@ -45,6 +45,16 @@ pub struct SeamView {
     pub away_pixels: u64,
     pub psnr_band: f64,
     pub psnr_away: f64,
+    /// The reference model (never partitioned) on the same pixels.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference: Option<BandAway>,
+}
+
+/// PSNR in the boundary band and away from it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BandAway {
+    pub psnr_band: f64,
+    pub psnr_away: f64,
 }
 
 /// The seamlessness check of a merged model over the test views.
@@ -59,6 +69,12 @@ pub struct Seams {
     /// Means over `views` (absent when no test view straddles a boundary).
     pub psnr_band: Option<f64>,
     pub psnr_away: Option<f64>,
+    /// Means of the views' `reference` scores: the same band and away
+    /// pixels rendered by a model that was never partitioned. Boundaries
+    /// can run through content that is hard for any model; the seam is what
+    /// the merged model's band loses beyond the reference's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference: Option<BandAway>,
     /// Test views that see (almost) only one block.
     pub not_straddling: Vec<String>,
 }
@@ -68,7 +84,22 @@ impl Seams {
     pub fn summarise(mut self) -> Seams {
         self.psnr_band = mean(self.views.iter().map(|v| Some(v.psnr_band)));
         self.psnr_away = mean(self.views.iter().map(|v| Some(v.psnr_away)));
+        let refs: Option<Vec<BandAway>> = self.views.iter().map(|v| v.reference).collect();
+        self.reference = match refs {
+            Some(r) if !r.is_empty() => Some(BandAway {
+                psnr_band: r.iter().map(|b| b.psnr_band).sum::<f64>() / r.len() as f64,
+                psnr_away: r.iter().map(|b| b.psnr_away).sum::<f64>() / r.len() as f64,
+            }),
+            _ => None,
+        };
         self
+    }
+
+    /// How many dB the band falls further behind the rest than it does for
+    /// the reference model: `(away − band) − (away_ref − band_ref)`.
+    pub fn excess_deficit(&self) -> Option<f64> {
+        let (band, away, r) = (self.psnr_band?, self.psnr_away?, self.reference?);
+        Some((away - band) - (r.psnr_away - r.psnr_band))
     }
 }
 
@@ -188,28 +219,56 @@ pub fn markdown_views(m: &Metrics) -> String {
 
 /// The seamlessness table: band vs away PSNR per straddling view.
 pub fn markdown_seams(s: &Seams) -> String {
+    let with_ref = s.reference.is_some();
     let mut md = format!(
         "Seamlessness: PSNR within {:.1} % of the image width of a projected block boundary \
-         (band) vs the rest of the surface (away), {} depth.\n\n\
-         | View | band px | away px | PSNR band ↑ | PSNR away ↑ |\n| --- | ---: | ---: | ---: | ---: |\n",
+         (band) vs the rest of the surface (away), {} depth{}.\n\n\
+         | View | band px | away px | PSNR band ↑ | PSNR away ↑ |{}\n| --- | ---: | ---: | ---: | ---: |{}\n",
         100.0 * s.band_fraction,
-        s.depth
+        s.depth,
+        if with_ref {
+            "; the reference model (never partitioned) on the same pixels"
+        } else {
+            ""
+        },
+        if with_ref {
+            " reference band | reference away |"
+        } else {
+            ""
+        },
+        if with_ref { " ---: | ---: |" } else { "" },
     );
+    let ref_cells = |r: Option<BandAway>| match (with_ref, r) {
+        (false, _) => String::new(),
+        (true, r) => format!(
+            " {} | {} |",
+            cell(r.map(|r| r.psnr_band), 2),
+            cell(r.map(|r| r.psnr_away), 2)
+        ),
+    };
     for v in &s.views {
         md.push_str(&format!(
-            "| {} | {} | {} | {:.2} | {:.2} |\n",
+            "| {} | {} | {} | {:.2} | {:.2} |{}\n",
             v.name.replace('|', "\\|"),
             v.band_pixels,
             v.away_pixels,
             v.psnr_band,
-            v.psnr_away
+            v.psnr_away,
+            ref_cells(v.reference)
         ));
     }
     md.push_str(&format!(
-        "| mean | | | {} | {} |\n",
+        "| mean | | | {} | {} |{}\n",
         cell(s.psnr_band, 2),
-        cell(s.psnr_away, 2)
+        cell(s.psnr_away, 2),
+        ref_cells(s.reference)
     ));
+    if let Some(d) = s.excess_deficit() {
+        md.push_str(&format!(
+            "\nExcess band deficit over the reference model: {d:+.2} dB (positive: the band trails the \
+             rest by more than the reference's band does, a seam).\n"
+        ));
+    }
     if !s.not_straddling.is_empty() {
         md.push_str(&format!(
             "\nNot straddling a boundary: {}\n",
@@ -287,6 +346,7 @@ mod tests {
                         away_pixels: 90,
                         psnr_band: 20.0,
                         psnr_away: 22.0,
+                        reference: None,
                     },
                     SeamView {
                         name: "b".into(),
@@ -294,6 +354,7 @@ mod tests {
                         away_pixels: 95,
                         psnr_band: 24.0,
                         psnr_away: 23.0,
+                        reference: None,
                     },
                 ],
                 not_straddling: vec!["c".into()],
@@ -306,5 +367,38 @@ mod tests {
         let md = std::fs::read_to_string(dir.path().join(TABLE_FILE)).unwrap();
         assert!(md.contains("| mean | | | 22.00 | 22.50 |"), "{md}");
         assert!(md.contains("Not straddling a boundary: c"), "{md}");
+        assert!(!md.contains("reference"), "{md}");
+
+        // With the reference model on the same pixels.
+        let mut seams = m.seams.take().unwrap();
+        for (v, (band, away)) in seams.views.iter_mut().zip([(21.0, 22.0), (23.0, 23.5)]) {
+            v.reference = Some(BandAway {
+                psnr_band: band,
+                psnr_away: away,
+            });
+        }
+        let seams = seams.summarise();
+        assert_eq!(
+            seams.reference,
+            Some(BandAway {
+                psnr_band: 22.0,
+                psnr_away: 22.75
+            })
+        );
+        // Merged: away − band = 0.5; reference: 0.75.
+        assert!((seams.excess_deficit().unwrap() + 0.25).abs() < 1e-12);
+        m.seams = Some(seams);
+        m.write(dir.path(), "synthetic").unwrap();
+        assert_eq!(Metrics::read(dir.path()).unwrap(), m);
+        let md = std::fs::read_to_string(dir.path().join(TABLE_FILE)).unwrap();
+        assert!(
+            md.contains("| mean | | | 22.00 | 22.50 | 22.00 | 22.75 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| a | 10 | 90 | 20.00 | 22.00 | 21.00 | 22.00 |"),
+            "{md}"
+        );
+        assert!(md.contains("reference model: -0.25 dB"), "{md}");
     }
 }

@@ -13,7 +13,7 @@ pub mod plot;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use crate::metrics::Metrics;
+use crate::metrics::{Metrics, Seams};
 
 pub const KIND: &str = "report";
 pub const SCHEMA_VERSION: u32 = 1;
@@ -404,6 +404,9 @@ pub fn render_html(r: &Report) -> String {
             h.push_str("</table>\n");
         }
     }
+    if let Some(seams) = &r.metrics.seams {
+        seams_section(&mut h, seams, r.metrics.views.len());
+    }
 
     if let Some(mesh) = &r.mesh {
         h.push_str("<h2 id=\"mesh\">Mesh</h2>\n");
@@ -512,6 +515,43 @@ draw();})();"#;
 
 /// Standard base64 (RFC 4648, with padding): how binary buffers travel
 /// inside a script asset that opens from disk.
+/// The seamlessness check: band vs away PSNR of the merged model and, when
+/// measured, of the never-partitioned reference on the same pixels.
+fn seams_section(h: &mut String, s: &Seams, test_views: usize) {
+    let _ = writeln!(
+        h,
+        "<h3>Seams</h3><p>PSNR within {:.1} % of the image width of a projected block boundary (band) vs the \
+         rest of the surface (away), over the {} of {} test views that straddle a boundary ({} depth).</p>",
+        100.0 * s.band_fraction,
+        s.views.len(),
+        test_views,
+        escape(&s.depth)
+    );
+    h.push_str("<table id=\"seams\"><tr><th>model</th><th>PSNR band</th><th>PSNR away</th></tr>\n");
+    let _ = writeln!(
+        h,
+        "<tr data-view=\"\"><td>merged</td>{}{}</tr>",
+        metric_cell("seams.psnr_band", s.psnr_band, 2),
+        metric_cell("seams.psnr_away", s.psnr_away, 2)
+    );
+    if let Some(r) = s.reference {
+        let _ = writeln!(
+            h,
+            "<tr data-view=\"\"><td>reference (never partitioned), same pixels</td>{}{}</tr>",
+            metric_cell("seams.reference.psnr_band", Some(r.psnr_band), 2),
+            metric_cell("seams.reference.psnr_away", Some(r.psnr_away), 2)
+        );
+    }
+    h.push_str("</table>\n");
+    if let Some(d) = s.excess_deficit() {
+        let _ = writeln!(
+            h,
+            "<p>The band trails the rest by <b>{d:+.2} dB</b> beyond what it does on the reference \
+             (positive: a seam).</p>"
+        );
+    }
+}
+
 pub fn base64(bytes: &[u8]) -> String {
     const A: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
     let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);

@@ -36,11 +36,7 @@ stages:
     inputs: {blocks: refine, plan: partition, coarse: coarse}
   metrics:
     run: metrics
-    inputs: {model: merge, scene: import, plan: partition}
-    params: {save_renders: false}
-  coarse_metrics:
-    run: metrics
-    inputs: {model: coarse, scene: import, plan: partition}
+    inputs: {model: merge, scene: import, plan: partition, reference: coarse}
     params: {save_renders: false}
 "#;
 
@@ -110,14 +106,11 @@ fn blocks_refine_independently_and_merge_by_ownership() {
         .sum();
     assert_eq!(kept as usize, merged.len());
 
-    let seams = |stage: &str| {
-        Metrics::read(&env.artifacts(stage).pop().unwrap())
-            .unwrap()
-            .seams
-            .unwrap_or_else(|| panic!("{stage}: no seamlessness check"))
-    };
-    let (merged_seams, coarse_seams) = (seams("metrics"), seams("coarse_metrics"));
-    eprintln!("merged: {merged_seams:?}\ncoarse: {coarse_seams:?}");
+    let merged_seams = Metrics::read(&env.artifacts("metrics").pop().unwrap())
+        .unwrap()
+        .seams
+        .expect("no seamlessness check");
+    eprintln!("seams: {merged_seams:?}");
     assert_eq!(merged_seams.depth, "gt", "the synthetic city has GT depth");
     assert!(
         !merged_seams.views.is_empty(),
@@ -131,13 +124,18 @@ fn blocks_refine_independently_and_merge_by_ownership() {
         band >= away - MAX_BAND_DEFICIT_DB,
         "merged model has a seam: PSNR {band:.2} dB along block boundaries vs {away:.2} dB away"
     );
-    // Relative to what the content alone does to the band (the coarse model
-    // was never split), merging adds no deficit either.
-    let coarse_gap = coarse_seams.psnr_band.unwrap() - coarse_seams.psnr_away.unwrap();
+    // Relative to what the content alone does to the band (the reference,
+    // the coarse model, was never split), merging adds no deficit either.
+    let excess = merged_seams
+        .excess_deficit()
+        .expect("the reference model was scored on the same pixels");
     assert!(
-        band - away >= coarse_gap - MAX_BAND_DEFICIT_DB,
-        "merging widened the band deficit: {:.2} dB vs {coarse_gap:.2} dB on the coarse model",
-        band - away
+        merged_seams.views.iter().all(|v| v.reference.is_some()),
+        "every straddling view has its reference score"
+    );
+    assert!(
+        excess <= MAX_BAND_DEFICIT_DB,
+        "merging widened the band deficit by {excess:.2} dB over the coarse model's"
     );
 
     let again = env.run(&[]);

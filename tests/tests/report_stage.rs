@@ -46,7 +46,7 @@ stages:
   mesh: {{run: mesh, inputs: {{model: merge, scene: import}}, params: {{max_views: 8}}}}
   metrics:
     run: metrics
-    inputs: {{model: merge, mesh: mesh, scene: import}}
+    inputs: {{model: merge, mesh: mesh, scene: import, plan: partition, reference: sagp}}
     params: {{lpips_weights: "{}"}}
   report:
     run: report
@@ -164,7 +164,9 @@ fn report_of_a_tiny_run_matches_its_artifacts_and_regenerates() {
     assert!(numbers.len() >= 9, "{numbers:?}");
     for (view, key, value) in &numbers {
         let json = if view.is_empty() {
-            &m[key.as_str()]
+            // Nested keys are dotted: `seams.psnr_band`.
+            m.pointer(&format!("/{}", key.replace('.', "/")))
+                .unwrap_or(&Value::Null)
         } else {
             let v = m["views"]
                 .as_array()
@@ -215,6 +217,16 @@ fn report_of_a_tiny_run_matches_its_artifacts_and_regenerates() {
     }
     assert!(html.matches("<svg").count() >= 3, "training curves");
     assert!(html.contains("id=\"sagp\"") && html.contains("id=\"blocks\""));
+    // The seamlessness check, with the reference row once views straddle.
+    assert!(html.contains("id=\"seams\""), "the seams table");
+    if !m["seams"]["views"].as_array().unwrap().is_empty() {
+        assert!(
+            numbers
+                .iter()
+                .any(|(_, k, _)| k == "seams.reference.psnr_band"),
+            "the reference model's band PSNR"
+        );
+    }
     let views = html.matches("class=\"view\"").count();
     assert_eq!(views, m["views"].as_array().unwrap().len().min(4));
     for kind in ["gt", "render", "error", "depth", "normal", "dnormal"] {

@@ -153,7 +153,11 @@ impl Contraction {
             return y.signum() * f64::INFINITY;
         } else {
             // The ground axes lie at infinity; the height is still linear.
-            DVec3::new(y.x.signum() * f64::INFINITY, y.y.signum() * f64::INFINITY, y.z)
+            DVec3::new(
+                y.x.signum() * f64::INFINITY,
+                y.y.signum() * f64::INFINITY,
+                y.z,
+            )
         };
         lo + (linear + DVec3::ONE) * (hi - lo) * 0.5
     }
@@ -269,7 +273,9 @@ mod tests {
     #[test]
     fn camera_box_uses_the_scene_on_flat_axes() {
         // Cameras on one line (y = 0), all at 50 m.
-        let centres: Vec<DVec3> = (0..5).map(|i| DVec3::new(i as f64 * 10.0, 0.0, 50.0)).collect();
+        let centres: Vec<DVec3> = (0..5)
+            .map(|i| DVec3::new(i as f64 * 10.0, 0.0, 50.0))
+            .collect();
         let scene = points(21, -5.0, 45.0, &[0.0, 10.0, 20.0]);
         let c = Contraction::from_cameras(&centres, &scene);
         assert_eq!((c.aabb_min[0], c.aabb_max[0]), (10.0, 30.0));

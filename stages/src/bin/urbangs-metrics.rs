@@ -15,7 +15,10 @@
 //! along the projected block boundaries vs away from them, in
 //! `metrics.json` under `seams`. It lives here rather than in the merge
 //! stage because this stage already renders every test view against its
-//! reference, and the report reads its output.
+//! reference, and the report reads its output. With a `reference` model as
+//! well (the pipeline wires the pruned coarse model the blocks started
+//! from), the same band and away pixels are scored on it too, so a band that
+//! is hard for any model is not mistaken for a seam.
 //!
 //! Anything that cannot be measured (no LPIPS weights, no GT geometry, no
 //! mesh) is `null` with the reason in `notes`, never a made-up 0.
@@ -26,7 +29,7 @@ use std::process::ExitCode;
 use anyhow::{Context, anyhow, bail};
 use serde::{Deserialize, Serialize};
 use urbangs_artifacts::lpips_weights::load_alex_lpips;
-use urbangs_artifacts::metrics::{self, Metrics, SeamView, Seams, ViewMetrics};
+use urbangs_artifacts::metrics::{self, BandAway, Metrics, SeamView, Seams, ViewMetrics};
 use urbangs_artifacts::model::{GAUSSIANS_FILE, read_model};
 use urbangs_artifacts::npy;
 use urbangs_artifacts::plan::Plan;
@@ -106,6 +109,11 @@ impl Stage for MetricsStage {
             help: "Partition artifact: adds the seamlessness check (PSNR along block boundaries vs away)",
             required: false,
         },
+        InputDecl {
+            name: "reference",
+            help: "A model that was never partitioned (the pruned coarse model), scored on the same seam pixels (with plan)",
+            required: false,
+        },
     ];
     const OUTPUT_KIND: &'static str = metrics::KIND;
     const OUTPUT_SCHEMA: u32 = metrics::SCHEMA_VERSION;
@@ -136,6 +144,23 @@ impl Stage for MetricsStage {
             Some(Plan::read(ctx.input("plan")?)?)
         } else {
             None
+        };
+        let reference_model = match (&plan, ctx.has_input("reference")) {
+            (Some(_), true) => {
+                let dir = ctx.input("reference")?;
+                Some(
+                    read_model(dir)
+                        .with_context(|| format!("reading the reference model {}", dir.display()))?
+                        .0,
+                )
+            }
+            (None, true) => {
+                ctx.events.warn(
+                    "a reference model without a plan has nothing to be compared on; ignored",
+                );
+                None
+            }
+            _ => None,
         };
         let mut seams = plan.as_ref().map(|_| Seams {
             band_fraction: p.seam_band,
@@ -179,17 +204,41 @@ impl Stage for MetricsStage {
                 depth_sources.insert(source);
                 let blocks = pixel_blocks(&plan.layout, &view.camera, &depth);
                 let o = SeamOptions::for_width(outputs.rgb.width, p.seam_band);
-                match seam_score(&outputs.rgb, &reference, &blocks, &o)
-                    .map_err(anyhow::Error::msg)
-                    .with_context(|| format!("seam check of test view '{}'", view.name))?
-                {
-                    Some(s) => seams.views.push(SeamView {
-                        name: view.name.clone(),
-                        band_pixels: s.band_pixels as u64,
-                        away_pixels: s.away_pixels as u64,
-                        psnr_band: s.psnr_band,
-                        psnr_away: s.psnr_away,
-                    }),
+                let score = |rgb: &_| {
+                    seam_score(rgb, &reference, &blocks, &o)
+                        .map_err(anyhow::Error::msg)
+                        .with_context(|| format!("seam check of test view '{}'", view.name))
+                };
+                match score(&outputs.rgb)? {
+                    Some(s) => {
+                        // The reference's band and away masks are the same
+                        // pixels: they depend only on `blocks`.
+                        let on_reference = match &reference_model {
+                            Some(model) => {
+                                let (r, _) = pool
+                                    .install(|| CpuRasterizer.forward(model, &view.camera, &opts))
+                                    .map_err(|e| {
+                                        anyhow!(
+                                            "rendering the reference model for '{}': {e}",
+                                            view.name
+                                        )
+                                    })?;
+                                score(&r.rgb)?.map(|r| BandAway {
+                                    psnr_band: r.psnr_band,
+                                    psnr_away: r.psnr_away,
+                                })
+                            }
+                            None => None,
+                        };
+                        seams.views.push(SeamView {
+                            name: view.name.clone(),
+                            band_pixels: s.band_pixels as u64,
+                            away_pixels: s.away_pixels as u64,
+                            psnr_band: s.psnr_band,
+                            psnr_away: s.psnr_away,
+                            reference: on_reference,
+                        })
+                    }
                     None => seams.not_straddling.push(view.name.clone()),
                 }
             }
@@ -237,11 +286,19 @@ impl Stage for MetricsStage {
             s.depth = depth_sources.into_iter().collect::<Vec<_>>().join("+");
             let s = s.summarise();
             ctx.events.info(format!(
-                "seams: {} of {} test views straddle a block boundary; PSNR band {} vs away {}",
+                "seams: {} of {} test views straddle a block boundary; PSNR band {} vs away {}{}",
                 s.views.len(),
                 test.len(),
                 show(s.psnr_band),
-                show(s.psnr_away)
+                show(s.psnr_away),
+                match (s.reference, s.excess_deficit()) {
+                    (Some(r), Some(d)) => format!(
+                        "; the reference model on the same pixels: band {} vs away {} (excess band deficit {d:+.2} dB)",
+                        show(Some(r.psnr_band)),
+                        show(Some(r.psnr_away))
+                    ),
+                    _ => String::new(),
+                }
             ));
             if s.views.is_empty() {
                 m.notes.push(
