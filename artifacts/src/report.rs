@@ -513,8 +513,6 @@ el=Math.max(-1.5,Math.min(1.5,el+0.01*(e.clientY-drag[1])));drag=[e.clientX,e.cl
 cv.addEventListener('wheel',e=>{e.preventDefault();zoom=Math.max(0.2,Math.min(20,zoom*Math.exp(-0.001*e.deltaY)));later();},{passive:false});
 draw();})();"#;
 
-/// Standard base64 (RFC 4648, with padding): how binary buffers travel
-/// inside a script asset that opens from disk.
 /// The seamlessness check: band vs away PSNR of the merged model and, when
 /// measured, of the never-partitioned reference on the same pixels.
 fn seams_section(h: &mut String, s: &Seams, test_views: usize) {
@@ -552,6 +550,8 @@ fn seams_section(h: &mut String, s: &Seams, test_views: usize) {
     }
 }
 
+/// Standard base64 (RFC 4648, with padding): how binary buffers travel
+/// inside a script asset that opens from disk.
 pub fn base64(bytes: &[u8]) -> String {
     const A: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
     let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
