@@ -46,7 +46,7 @@ stages:
     run: train
     inputs: {scene: import, priors: priors}
     # 30k iterations is the paper's schedule; 3000 keeps the CPU run of the
-    # synthetic city's coarse stage to about 9 min on 2 cores (README; the
+    # synthetic city's coarse stage to about 7 min on 2 cores (README; the
     # schedules scale with the count).
     params: {mode: coarse, iterations: 3000, backend: "${engine.backend}"}
 
