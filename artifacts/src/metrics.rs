@@ -84,11 +84,19 @@ impl Seams {
     pub fn summarise(mut self) -> Seams {
         self.psnr_band = mean(self.views.iter().map(|v| Some(v.psnr_band)));
         self.psnr_away = mean(self.views.iter().map(|v| Some(v.psnr_away)));
-        let refs: Option<Vec<BandAway>> = self.views.iter().map(|v| v.reference).collect();
-        self.reference = match refs {
-            Some(r) if !r.is_empty() => Some(BandAway {
-                psnr_band: r.iter().map(|b| b.psnr_band).sum::<f64>() / r.len() as f64,
-                psnr_away: r.iter().map(|b| b.psnr_away).sum::<f64>() / r.len() as f64,
+        // Only when every view has its reference score, so both means run
+        // over the same views.
+        let all = self.views.iter().all(|v| v.reference.is_some());
+        let on_reference =
+            |f: fn(&BandAway) -> f64| mean(self.views.iter().map(|v| v.reference.as_ref().map(f)));
+        self.reference = match (
+            all,
+            on_reference(|r| r.psnr_band),
+            on_reference(|r| r.psnr_away),
+        ) {
+            (true, Some(psnr_band), Some(psnr_away)) => Some(BandAway {
+                psnr_band,
+                psnr_away,
             }),
             _ => None,
         };
