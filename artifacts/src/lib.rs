@@ -5,7 +5,9 @@
 //! * [`protocol`]: the contract between the runner and a stage executable
 //!   (the spec file and the JSON-lines progress events);
 //! * [`colmap`]: COLMAP sparse models (binary and text);
-//! * [`npy`]: float arrays in NumPy `.npy` files.
+//! * [`npy`]: float arrays in NumPy `.npy` files;
+//! * [`sfm`]: structure from motion, photos → a COLMAP dataset, by
+//!   driving the COLMAP program.
 //!
 //! Typed artifacts (scene, model, priors, plan, mesh, metrics) each have a
 //! module of their own that owns its kind name and schema version.
@@ -26,3 +28,4 @@ pub mod protocol;
 pub mod report;
 pub mod run_record;
 pub mod scene;
+pub mod sfm;
