@@ -5,6 +5,8 @@
 #   urbangs run --set synth.preset=tiny          # the tiny city (seconds)
 #   urbangs run --set dataset.path=/data/lund_door --set dataset.kind=colmap
 #                                                # a real COLMAP dataset; synth is skipped
+#   urbangs run --set dataset.path=/data/photos --set dataset.kind=images
+#                                                # a folder of photos: sfm runs COLMAP first
 #   urbangs dag --format mermaid                 # draw this file
 #
 # Each stage runs the executable `urbangs-<run>` with its params merged over
@@ -22,16 +24,26 @@ params:
 # synthetic city) while `path` is null; otherwise the directory `path`,
 # hashed by content for the cache keys, and stage `from` is not run.
 # `kind` is the dataset layout (colmap, mill19, urbanscene3d, gauu); the
-# synthetic city uses the mill19 layout.
+# synthetic city uses the mill19 layout. `kind: images` is a folder of
+# photos: stage sfm reconstructs it with COLMAP and every other `$dataset`
+# input reads sfm's COLMAP dataset, as kind colmap (`convert`); for any
+# other kind sfm is skipped and inputs naming it are left unwired.
 dataset:
   from: synth
   path: null
   kind: mill19
+  convert:
+    images: {stage: sfm, kind: colmap}
 
 stages:
   synth:
     run: synth
     params: {preset: small, seed: 0}
+
+  # Structure from motion on a folder of photos (docs/sfm.md).
+  sfm:
+    run: sfm
+    inputs: {images: $dataset}
 
   import:
     run: colmap-import
@@ -88,4 +100,4 @@ stages:
   # report --workspace DIR` regenerates it.
   report:
     run: report
-    inputs: {metrics: metrics, plan: partition, mesh: mesh, scene: import, model: merge, coarse: coarse, sagp: sagp, blocks: refine}
+    inputs: {metrics: metrics, plan: partition, mesh: mesh, scene: import, model: merge, coarse: coarse, sagp: sagp, blocks: refine, sfm: sfm}

@@ -14,6 +14,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::metrics::{Metrics, Seams};
+use crate::sfm::summary::SfmSummary;
 
 pub const KIND: &str = "report";
 pub const SCHEMA_VERSION: u32 = 1;
@@ -115,6 +116,8 @@ pub struct Report {
     pub partition: Option<PartitionSection>,
     pub sagp: Option<SagpSection>,
     pub mesh: Option<MeshSection>,
+    /// Structure from motion, when the dataset was made from photos.
+    pub sfm: Option<SfmSummary>,
     /// Downloadable files, `(path, label)`.
     pub files: Vec<(String, String)>,
     /// What the report could not show, and why.
@@ -272,6 +275,10 @@ pub fn render_html(r: &Report) -> String {
             );
         }
         h.push_str("</table>\n");
+    }
+
+    if let Some(sfm) = &r.sfm {
+        sfm_section(&mut h, sfm);
     }
 
     // Metrics tables.
@@ -457,6 +464,46 @@ pub fn render_html(r: &Report) -> String {
     }
     h.push_str("</body></html>\n");
     h
+}
+
+/// The SfM summary (`sfm.json`); its numbers carry `data-key` and an exact
+/// `data-value` like the metrics.
+fn sfm_section(h: &mut String, s: &SfmSummary) {
+    let _ = writeln!(
+        h,
+        "<h2 id=\"sfm\">Structure from motion</h2>\n<p>{} · {} matching.</p>\n\
+         <table id=\"sfm-summary\"><tr><th>photos registered</th><th>photos given</th><th>points</th>\
+         <th>observations</th><th>mean reprojection error (px)</th><th>mean track length</th></tr>\n<tr>{}{}{}{}{}{}</tr>\n</table>",
+        escape(&s.colmap_version),
+        escape(&s.matcher),
+        count_cell("images_registered", Some(s.images_registered as u64)),
+        count_cell("images_given", Some(s.images_given as u64)),
+        count_cell("points", Some(s.points as u64)),
+        count_cell("observations", Some(s.observations as u64)),
+        metric_cell(
+            "mean_reprojection_error_px",
+            Some(s.mean_reprojection_error_px),
+            3
+        ),
+        metric_cell("mean_track_length", Some(s.mean_track_length), 2),
+    );
+    if !s.left_out.is_empty() {
+        let _ = writeln!(
+            h,
+            "<p>Not registered ({}): {}.</p>",
+            s.left_out.len(),
+            escape(&s.left_out.join(", "))
+        );
+    }
+    for (i, m) in s.other_models.iter().enumerate() {
+        let _ = writeln!(
+            h,
+            "<p>Disconnected model {} ({} photos, not used): {}.</p>",
+            i + 1,
+            m.images_registered,
+            escape(&m.images.join(", "))
+        );
+    }
 }
 
 /// The mesh viewer: a software z-buffer on a 2D canvas (no WebGL, so it
@@ -697,6 +744,43 @@ mod tests {
                 PathBuf::from("assets/partition.png")
             ]
         );
+    }
+
+    #[test]
+    fn sfm_summary_is_shown_exactly_with_the_photos_left_out() {
+        let sfm = SfmSummary {
+            colmap_version: "COLMAP 3.8 (x)".into(),
+            matcher: "exhaustive".into(),
+            cameras: 1,
+            images_given: 13,
+            images_registered: 12,
+            points: 6519,
+            observations: 42270,
+            mean_reprojection_error_px: 0.4629119594170108,
+            mean_track_length: 6.484123331799355,
+            left_out: vec!["z<1>.jpg".into()],
+            other_models: vec![],
+        };
+        let without = render_html(&Report::default());
+        assert!(!without.contains("id=\"sfm\""));
+        let html = render_html(&Report {
+            sfm: Some(sfm),
+            ..Default::default()
+        });
+        for (key, value) in [
+            ("images_registered", "12"),
+            ("images_given", "13"),
+            ("points", "6519"),
+            ("mean_reprojection_error_px", "0.4629119594170108"),
+            ("mean_track_length", "6.484123331799355"),
+        ] {
+            assert!(
+                html.contains(&format!("data-key=\"{key}\" data-value=\"{value}\"")),
+                "{key}"
+            );
+        }
+        assert!(html.contains("COLMAP 3.8 (x) · exhaustive matching"));
+        assert!(html.contains("Not registered (1): z&lt;1&gt;.jpg."));
     }
 
     #[test]

@@ -1,7 +1,10 @@
 //! Cache keys and the check that a published artifact is usable.
 //!
 //! key = blake3(stage id, executable identity, canonical resolved params,
-//! input content hashes, fan-out item). Canonical JSON sorts object keys
+//! input content hashes, fan-out item). The identity is the stage's
+//! version and binary hash, plus the versions of the external tools it
+//! drives when it names any (so the keys of stages without tools are what
+//! they were before tools were known). Canonical JSON sorts object keys
 //! itself rather than trusting `serde_json`'s map order (a feature flag
 //! elsewhere in the dependency tree could turn on insertion order).
 
@@ -65,10 +68,14 @@ pub fn cache_key(
     input_hashes: &BTreeMap<String, Vec<String>>,
     item: Option<&FanoutItem>,
 ) -> String {
+    let mut exe_doc = serde_json::json!({"version": exe.version, "blake3": exe.blake3});
+    if !exe.tools.is_empty() {
+        exe_doc["tools"] = serde_json::json!(exe.tools);
+    }
     let doc = serde_json::json!({
         "recipe": KEY_VERSION,
         "stage": stage_id,
-        "exe": {"version": exe.version, "blake3": exe.blake3},
+        "exe": exe_doc,
         "params": params,
         "inputs": input_hashes,
         "item": item.map(|i| serde_json::json!({"index": i.index, "value": i.value})),
@@ -169,6 +176,7 @@ mod tests {
         let exe = ExeIdentity {
             version: "0.1.0".into(),
             blake3: "ab".into(),
+            tools: BTreeMap::new(),
         };
         let ins: BTreeMap<String, Vec<String>> = [("in".to_string(), vec!["h".to_string()])].into();
         let base = cache_key("s", &exe, &json!({"p": 1}), &ins, None);
@@ -181,6 +189,24 @@ mod tests {
             ..exe.clone()
         };
         assert_ne!(base, cache_key("s", &exe2, &json!({"p": 1}), &ins, None));
+        // A stage without tools keeps the key of the recipe before tools.
+        let before = serde_json::json!({
+            "recipe": KEY_VERSION, "stage": "s",
+            "exe": {"version": "0.1.0", "blake3": "ab"},
+            "params": {"p": 1}, "inputs": ins, "item": null,
+        });
+        let hex = blake3::hash(canonical_json(&before).as_bytes()).to_hex();
+        assert_eq!(base, hex[..KEY_LEN]);
+        let colmap = |v: &str| ExeIdentity {
+            tools: [("colmap".to_string(), v.to_string())].into(),
+            ..exe.clone()
+        };
+        let k38 = cache_key("s", &colmap("COLMAP 3.8"), &json!({"p": 1}), &ins, None);
+        assert_ne!(base, k38);
+        assert_ne!(
+            k38,
+            cache_key("s", &colmap("COLMAP 3.9"), &json!({"p": 1}), &ins, None)
+        );
         assert_ne!(
             base,
             cache_key("s", &exe, &json!({"p": 1}), &BTreeMap::new(), None)

@@ -37,15 +37,16 @@ fn nodes(p: &Pipeline) -> Vec<Node> {
             if missing {
                 label.push_str("\\n(not built)");
             }
-            if p.is_skipped(i) {
-                label.push_str("\\n(skipped: dataset.path)");
+            let skip = p.skip_reason(i);
+            if let Some(why) = &skip {
+                let _ = write!(label, "\\n(skipped: {why})");
             }
             Node {
                 id: s.id.clone(),
                 label,
                 fanout: s.foreach.is_some(),
                 missing,
-                skipped: p.is_skipped(i),
+                skipped: skip.is_some(),
             }
         })
         .collect()

@@ -10,6 +10,8 @@
 //!   from: synth           # the stage that generates it when `path` is null
 //!   path: null            # a real dataset directory (hashed by content)
 //!   kind: mill19
+//!   convert:              # kinds a stage turns into another first
+//!     images: {stage: sfm, kind: colmap}
 //! stages:
 //!   import:
 //!     run: colmap-import  # executable urbangs-colmap-import
@@ -23,6 +25,14 @@
 //! ```
 //! Parsing goes through typed serde structs so `yaml_serde` reports line and
 //! column for malformed YAML and misspelt fields alike.
+//!
+//! `dataset.convert` makes a folder that no stage reads directly (a folder
+//! of photos) a dataset: while `path` is set and `kind` is a key of
+//! `convert`, the converting stage reads `path` as its `$dataset`, every
+//! other `$dataset` input is that stage's artifact, and `${dataset.kind}`
+//! is the kind it writes. Otherwise the converting stage is skipped, like
+//! `from` while `path` is set, and inputs that name it directly are left
+//! unwired (so a stage can take its artifact as an optional input).
 
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
@@ -60,6 +70,36 @@ pub struct DatasetSection {
     /// Dataset layout, for stages to reference as `${dataset.kind}`.
     #[serde(default)]
     pub kind: Option<String>,
+    /// Kinds a stage converts before the others read the dataset.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub convert: BTreeMap<String, Conversion>,
+}
+
+/// One entry of `dataset.convert`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Conversion {
+    /// The stage that reads `dataset.path`.
+    pub stage: String,
+    /// The layout of its artifact: what `${dataset.kind}` means meanwhile.
+    pub kind: String,
+}
+
+impl DatasetSection {
+    /// The conversion in force: `path` is set and `kind` is converted.
+    pub fn active_conversion(&self) -> Option<&Conversion> {
+        self.path.as_ref()?;
+        self.convert.get(self.kind.as_deref()?)
+    }
+
+    /// The kinds stage `id` converts.
+    fn kinds_converted_by(&self, id: &str) -> Vec<&str> {
+        self.convert
+            .iter()
+            .filter(|(_, c)| c.stage == id)
+            .map(|(k, _)| k.as_str())
+            .collect()
+    }
 }
 
 /// One entry of `stages:` as written.
@@ -316,8 +356,32 @@ impl Pipeline {
                 .collect::<Vec<_>>()
                 .join(", ")
         };
+        for (kind, c) in &dataset.convert {
+            if !index.contains_key(&c.stage) {
+                bail!(
+                    "{}: dataset.convert.{kind} names stage '{}', which is not defined (stages: {})",
+                    path.display(),
+                    c.stage,
+                    known()
+                );
+            }
+        }
+        if let (None, Some(kind)) = (&dataset.path, &dataset.kind)
+            && let Some(c) = dataset.convert.get(kind)
+        {
+            bail!(
+                "{}: dataset.kind '{kind}' is converted by stage '{}' from dataset.path, which is not set (--set dataset.path=DIR)",
+                path.display(),
+                c.stage
+            );
+        }
+        let conversion = dataset.active_conversion().cloned();
         let mut scope = globals.clone();
-        scope.insert("dataset".into(), serde_json::to_value(&dataset)?);
+        let mut dataset_scope = serde_json::to_value(&dataset)?;
+        if let Some(c) = &conversion {
+            dataset_scope["kind"] = Value::String(c.kind.clone());
+        }
+        scope.insert("dataset".into(), dataset_scope);
 
         let mut stages = Vec::with_capacity(defs.len());
         for (id, def) in &defs {
@@ -329,8 +393,17 @@ impl Pipeline {
             }
             let mut inputs = BTreeMap::new();
             for (name, r) in &def.inputs {
+                let unwired = !dataset.kinds_converted_by(r).is_empty()
+                    && conversion.as_ref().is_none_or(|c| c.stage != *r);
+                if unwired {
+                    continue;
+                }
                 let src = if r == DATASET_REF {
                     match (&dataset.path, &dataset.from) {
+                        (Some(_), _) if conversion.as_ref().is_some_and(|c| c.stage != *id) => {
+                            let c = conversion.as_ref().expect("checked");
+                            Source::Stage(index[&c.stage])
+                        }
                         (Some(p), _) => Source::External(absolute(path, p)),
                         (None, Some(from)) => Source::Stage(*index.get(from).ok_or_else(|| {
                             anyhow!(
@@ -432,12 +505,32 @@ impl Pipeline {
         })
     }
 
-    /// The stage generating the dataset is not run when `dataset.path` is
-    /// set (unless some stage names it directly rather than as `$dataset`).
+    /// Why `stage` is not run, if it is not: it generates the dataset and
+    /// `dataset.path` is set, or it converts a kind the dataset is not
+    /// (either only while no stage names it directly).
+    pub fn skip_reason(&self, stage: usize) -> Option<String> {
+        if self.stages.iter().any(|s| s.deps().contains(&stage)) {
+            return None;
+        }
+        let id = &self.stages[stage].id;
+        if self.dataset.path.is_some() && self.dataset.from.as_deref() == Some(id) {
+            return Some("dataset.path is set".into());
+        }
+        let kinds = self.dataset.kinds_converted_by(id);
+        let active = self
+            .dataset
+            .active_conversion()
+            .is_some_and(|c| c.stage == *id);
+        (!kinds.is_empty() && !active).then(|| {
+            format!(
+                "dataset.kind is not {} with a dataset.path",
+                kinds.join(" or ")
+            )
+        })
+    }
+
     pub fn is_skipped(&self, stage: usize) -> bool {
-        self.dataset.path.is_some()
-            && self.dataset.from.as_deref() == Some(&self.stages[stage].id)
-            && !self.stages.iter().any(|s| s.deps().contains(&stage))
+        self.skip_reason(stage).is_some()
     }
 
     /// Stages downstream of `stage`, including itself.
@@ -504,8 +597,9 @@ fn apply_override(
             unreachable!("the dataset section serialises to a mapping")
         };
         set_path(m, &o.path[1..], o.value.clone());
-        *dataset = serde_json::from_value(v)
-            .map_err(|e| anyhow!("--set {key}: {e} (the dataset section has from, path, kind)"))?;
+        *dataset = serde_json::from_value(v).map_err(|e| {
+            anyhow!("--set {key}: {e} (the dataset section has from, path, kind, convert)")
+        })?;
         return Ok(());
     }
     if globals.contains_key(head) {
@@ -749,5 +843,61 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("${nope.y} is not defined"), "{e}");
+    }
+
+    #[test]
+    fn a_converted_kind_runs_its_stage_first_and_is_skipped_otherwise() {
+        let text = "dataset: {from: gen, path: null, kind: mill19, convert: {images: {stage: conv, kind: colmap}}}\n\
+                    stages:\n  gen: {run: t}\n  \
+                    conv: {run: t, inputs: {photos: $dataset}}\n  \
+                    import: {run: t, inputs: {d: $dataset}, params: {kind: '${dataset.kind}'}}\n  \
+                    report: {run: t, inputs: {s: conv, i: import}}\n";
+        let set = |s: &[&str]| -> Vec<Override> {
+            s.iter().map(|o| Override::parse(o).unwrap()).collect()
+        };
+        let load = |o: &[&str]| Pipeline::parse(text, Path::new("p.yaml"), &set(o));
+        let (gen_, conv, import, report) = (0, 1, 2, 3);
+
+        // The generated dataset: conv is skipped and report's `s` unwired.
+        let p = load(&[]).unwrap();
+        assert_eq!(p.stages[import].inputs["d"], Source::Stage(gen_));
+        assert_eq!(p.stages[import].params["kind"], "mill19");
+        assert!(!p.stages[report].inputs.contains_key("s"));
+        assert_eq!(
+            p.skip_reason(conv).as_deref(),
+            Some("dataset.kind is not images with a dataset.path")
+        );
+        assert_eq!(p.needed(None), vec![true, false, true, true]);
+
+        // A COLMAP folder: the same, reading the folder.
+        let p = load(&["dataset.path=/d", "dataset.kind=colmap"]).unwrap();
+        assert_eq!(p.stages[import].inputs["d"], Source::External("/d".into()));
+        assert!(p.is_skipped(conv) && p.is_skipped(gen_));
+        assert!(!p.stages[report].inputs.contains_key("s"));
+
+        // Photos: conv reads the folder, everyone else reads conv.
+        let p = load(&["dataset.path=/photos", "dataset.kind=images"]).unwrap();
+        assert_eq!(
+            p.stages[conv].inputs["photos"],
+            Source::External("/photos".into())
+        );
+        assert_eq!(p.stages[import].inputs["d"], Source::Stage(conv));
+        assert_eq!(p.stages[import].params["kind"], "colmap");
+        assert_eq!(p.stages[report].inputs["s"], Source::Stage(conv));
+        assert_eq!(p.needed(None), vec![false, true, true, true]);
+        assert_eq!(p.skip_reason(conv), None);
+
+        let e = load(&["dataset.kind=images"]).unwrap_err().to_string();
+        assert!(
+            e.contains("dataset.kind 'images' is converted by stage 'conv' from dataset.path, which is not set"),
+            "{e}"
+        );
+        let e = load(&["dataset.convert.images.stage=nope"])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("dataset.convert.images names stage 'nope'"),
+            "{e}"
+        );
     }
 }

@@ -4,9 +4,10 @@
 //! for tests and development), then next to the running `urbangs`, then on
 //! `$PATH`. `--describe` gives inputs, declared outputs and parameter
 //! defaults; the blake3 of the binary is part of every cache key, so a
-//! rebuilt stage invalidates its artifacts.
+//! rebuilt stage invalidates its artifacts, and so are the versions of the
+//! external programs a stage reports under `tools` (COLMAP for `sfm`).
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -35,6 +36,9 @@ pub struct Describe {
     pub params: Value,
     #[serde(default)]
     pub version: Option<String>,
+    /// External programs the stage drives, name → version.
+    #[serde(default)]
+    pub tools: BTreeMap<String, String>,
 }
 
 /// Identity of an executable for cache keys.
@@ -42,6 +46,9 @@ pub struct Describe {
 pub struct ExeIdentity {
     pub version: String,
     pub blake3: String,
+    /// Versions of the external programs it drives (most stages: none).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub tools: BTreeMap<String, String>,
 }
 
 #[derive(Clone, Debug)]
@@ -130,6 +137,7 @@ fn describe(exe: &Path) -> anyhow::Result<StageInfo> {
         identity: ExeIdentity {
             version: describe.version.clone().unwrap_or_else(|| "unknown".into()),
             blake3,
+            tools: describe.tools.clone(),
         },
         describe,
     })

@@ -15,8 +15,9 @@ pub enum JobView {
 
 /// Why a stage's jobs are not known yet.
 pub enum Unknown {
-    /// `dataset.path` is set, so the dataset generator does not run.
-    Skipped,
+    /// The dataset generator while `dataset.path` is set, or a converter
+    /// of another dataset kind (the reason).
+    Skipped(String),
     /// An upstream stage has no usable artifact yet.
     Waits(String),
     /// The stage cannot be planned (no executable, no fan-out list, ...).
@@ -26,7 +27,7 @@ pub enum Unknown {
 impl Unknown {
     fn note(&self) -> String {
         match self {
-            Unknown::Skipped => "skipped: dataset.path is set".into(),
+            Unknown::Skipped(why) => format!("skipped: {why}"),
             Unknown::Waits(d) => format!("after {d} runs"),
             Unknown::Error(e) => e.clone(),
         }
@@ -44,11 +45,11 @@ pub fn snapshot(model: &Model, needed: &[bool], forced: &[bool]) -> Vec<StageVie
     let mut outputs: Vec<Option<StageOutput>> = vec![None; p.stages.len()];
     let mut views = Vec::new();
     for &s in &p.order {
-        if p.is_skipped(s) {
+        if let Some(why) = p.skip_reason(s) {
             views.push(StageView {
                 stage: s,
                 jobs: vec![],
-                unknown: Some(Unknown::Skipped),
+                unknown: Some(Unknown::Skipped(why)),
             });
             continue;
         }
@@ -169,7 +170,7 @@ pub fn status_rows(model: &Model, needed: &[bool]) -> Vec<StatusRow> {
                 stage: id.clone(),
                 item: None,
                 state: match u {
-                    Unknown::Skipped => "skipped",
+                    Unknown::Skipped(_) => "skipped",
                     _ => fallback(failed),
                 },
                 key: None,
@@ -247,7 +248,7 @@ pub fn print_dry_run(model: &Model, needed: &[bool], forced: &[bool]) -> usize {
         let id = &p.stages[v.stage].id;
         if let Some(u) = v.unknown {
             let what = match u {
-                Unknown::Skipped => "skip",
+                Unknown::Skipped(_) => "skip",
                 Unknown::Waits(_) => "run",
                 Unknown::Error(_) => "error",
             };

@@ -46,6 +46,14 @@ pub trait Stage {
     type Params: Args + FromArgMatches + Serialize + DeserializeOwned + Clone;
 
     fn run(ctx: &mut StageContext, params: &Self::Params) -> anyhow::Result<()>;
+
+    /// External programs the stage drives, name → version. They are part
+    /// of the stage's identity: `--describe` reports them and the runner
+    /// puts them in the cache key, so another version of a tool reruns
+    /// the stage.
+    fn tools() -> BTreeMap<String, String> {
+        BTreeMap::new()
+    }
 }
 
 /// What a running stage sees: its inputs, output and work directories, its
@@ -198,6 +206,7 @@ fn describe<S: Stage>() -> anyhow::Result<Value> {
         "output_schema": S::OUTPUT_SCHEMA,
         "outputs": S::OUTPUTS,
         "version": env!("CARGO_PKG_VERSION"),
+        "tools": S::tools(),
         "inputs": inputs,
         "params": default_params::<S>()?,
     }))
@@ -446,5 +455,6 @@ mod tests {
         assert_eq!(v["outputs"], serde_json::json!(["model.ply"]));
         assert_eq!(v["params"], serde_json::json!({ "write": false }));
         assert_eq!(v["version"], env!("CARGO_PKG_VERSION"));
+        assert_eq!(v["tools"], serde_json::json!({}));
     }
 }

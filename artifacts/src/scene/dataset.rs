@@ -33,6 +33,9 @@ impl DatasetKind {
             "mill19" => Ok(DatasetKind::Mill19),
             "urbanscene3d" => Ok(DatasetKind::UrbanScene3d),
             "gauu" => Ok(DatasetKind::Gauu),
+            "images" => Err(SceneError::Invalid(
+                "dataset kind 'images' is a folder of photos, which the sfm stage turns into a colmap dataset first (the default pipeline.yaml does, through dataset.convert; by hand: `urbangs sfm --images DIR --out DATASET`, then import DATASET as kind colmap)".into(),
+            )),
             other => Err(SceneError::Invalid(format!(
                 "unknown dataset kind '{other}'; supported kinds: {}",
                 DatasetKind::NAMES.join(", ")

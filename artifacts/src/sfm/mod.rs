@@ -444,58 +444,121 @@ pub fn run_sfm(
     for (cmd, seconds) in phases {
         events.info(format!("running {}", cmd.display()));
         let start = Instant::now();
-        colmap.run(cmd, &mut |line| {
+        let ran = colmap.run(cmd, &mut |line| {
             eprintln!("{line}");
-            match log::parse_line(line) {
-                Some(LogEvent::Extracted { done, total }) => {
-                    events.progress(done, total, "features: photos done", &[])
-                }
-                Some(LogEvent::MatchedBlock { done, total }) => {
-                    events.progress(done, total, "matching: blocks of photo pairs done", &[])
-                }
-                Some(LogEvent::MatchedImage { done, total }) => {
-                    events.progress(done, total, "matching: photos done", &[])
-                }
-                Some(LogEvent::Initialized) => {
-                    events.progress(2, total, "mapping: photos registered", &[])
-                }
-                Some(LogEvent::Registered { registered }) => {
-                    events.progress(registered, total, "mapping: photos registered", &[])
-                }
-                None => {}
+            if let Some(e) = log::parse_line(line) {
+                let (done, total, msg) = match e {
+                    LogEvent::Extracted { done, total } => (done, total, "features: photos done"),
+                    LogEvent::MatchedBlock { done, total } => {
+                        (done, total, "matching: blocks of photo pairs done")
+                    }
+                    LogEvent::MatchedImage { done, total } => {
+                        (done, total, "matching: photos done")
+                    }
+                    LogEvent::Initialized => (2, total, "mapping: photos registered"),
+                    LogEvent::Registered { registered } => {
+                        (registered, total, "mapping: photos registered")
+                    }
+                };
+                events.progress(done, total, msg, &[]);
             }
-        })?;
+        });
         *seconds = start.elapsed().as_secs_f64();
+        match ran {
+            // The mapper exits non-zero when it builds no model at all.
+            Err(SfmError::Colmap(msg)) if cmd.subcommand == "mapper" => {
+                return Err(nothing_registered(names.len(), &msg));
+            }
+            r => r?,
+        }
         events.info(format!("colmap {} took {:.1} s", cmd.subcommand, *seconds));
     }
 
-    let models = mapper_models(&work.join(WORK_SPARSE))?;
-    let Some((_, _, best_dir)) = models.first() else {
-        return Err(SfmError::Reconstruction(format!(
-            "COLMAP registered no photo: no pair of the {} photos could start a model (too little overlap or texture, or photos too small: see COLMAP's log above). Overlapping photos of a textured scene, a larger max_image_size, or matcher=exhaustive can help",
-            names.len()
-        )));
+    let kept = keep_largest(
+        &work.join(WORK_SPARSE),
+        &names,
+        &colmap.version,
+        matcher,
+        opts.min_registered_share,
+    )?;
+    let summary = kept.summary;
+    if !summary.left_out.is_empty() {
+        events.warn(format!(
+            "{} of {} photos are not in the model: {}",
+            summary.left_out.len(),
+            names.len(),
+            first_names(&summary.left_out)
+        ));
+    }
+    if !summary.other_models.is_empty() {
+        events.warn(format!(
+            "COLMAP built {} models; kept the largest ({} photos), the others are listed in {}",
+            summary.other_models.len() + 1,
+            summary.images_registered,
+            summary::SUMMARY_FILE
+        ));
+    }
+    let model_dir = out.join(MODEL_DIR);
+    std::fs::create_dir_all(&model_dir).map_err(|e| SfmError::io(&model_dir, e))?;
+    for f in MODEL_FILES {
+        let from = kept.dir.join(f);
+        std::fs::copy(&from, model_dir.join(f)).map_err(|e| SfmError::io(&from, e))?;
+    }
+    summary.write(out)?;
+    timings.write(out)?;
+    Ok(SfmOutcome { summary, timings })
+}
+
+fn nothing_registered(photos: usize, colmap_said: &str) -> SfmError {
+    SfmError::Reconstruction(format!(
+        "COLMAP registered no photo: no pair of the {photos} photos could start a model (too little overlap or texture, or photos too small). Overlapping photos of a textured scene, a larger max_image_size or matcher=exhaustive can help. {colmap_said}"
+    ))
+}
+
+/// The model the mapper left in `sparse` that the dataset keeps.
+struct Kept {
+    dir: PathBuf,
+    summary: SfmSummary,
+}
+
+/// Picks the model with the most registered photos among the mapper's
+/// `sparse/N`, summarises it (listing the other models), and refuses it
+/// when it holds less than `min_share` of the photos `names`.
+fn keep_largest(
+    sparse: &Path,
+    names: &[String],
+    colmap_version: &str,
+    matcher: Matcher,
+    min_share: f64,
+) -> Result<Kept, SfmError> {
+    let models = mapper_models(sparse)?;
+    let Some((_, _, best)) = models.first() else {
+        return Err(nothing_registered(
+            names.len(),
+            "The mapper finished without writing a model (see COLMAP's log above).",
+        ));
     };
-    let model = binary::read_binary(best_dir)?;
+    let model = binary::read_binary(best)?;
     let mut others = Vec::new();
     for (count, _, dir) in &models[1..] {
-        let imgs = binary::read_images(&dir.join("images.bin"))?;
-        let mut imgs: Vec<String> = imgs.into_iter().map(|i| i.name).collect();
-        imgs.sort();
+        let mut images: Vec<String> = binary::read_images(&dir.join("images.bin"))?
+            .into_iter()
+            .map(|i| i.name)
+            .collect();
+        images.sort();
         others.push(OtherModel {
             images_registered: *count,
-            images: imgs,
+            images,
         });
     }
-    let summary = SfmSummary::of_model(&model, &names, &colmap.version, matcher.name(), others);
+    let summary = SfmSummary::of_model(&model, names, colmap_version, matcher.name(), others);
     let share = summary.images_registered as f64 / names.len() as f64;
-    let left = first_names(&summary.left_out);
-    if share < opts.min_registered_share {
+    if share < min_share {
         let others = if summary.other_models.is_empty() {
             String::new()
         } else {
             format!(
-                "; COLMAP also built {} disconnected model(s) of {} photos",
+                "; COLMAP also built {} disconnected model(s), of {} photos",
                 summary.other_models.len(),
                 summary
                     .other_models
@@ -506,37 +569,17 @@ pub fn run_sfm(
             )
         };
         return Err(SfmError::Reconstruction(format!(
-            "COLMAP registered only {} of {} photos ({:.0} %, below min_registered_share = {}); left out: {left}{others}. More overlap between the photos, matcher=exhaustive, or a lower min_registered_share",
+            "COLMAP registered only {} of {} photos ({:.0} %, below min_registered_share = {min_share}); left out: {}{others}. More overlap between the photos, matcher=exhaustive, or a lower min_registered_share can help",
             summary.images_registered,
             names.len(),
             100.0 * share,
-            opts.min_registered_share
+            first_names(&summary.left_out),
         )));
     }
-    if !summary.left_out.is_empty() {
-        events.warn(format!(
-            "{} of {} photos are not in the model: {left}",
-            summary.left_out.len(),
-            names.len()
-        ));
-    }
-    if !summary.other_models.is_empty() {
-        events.warn(format!(
-            "COLMAP built {} models; kept the largest ({} photos), the others are listed in sfm.json",
-            models.len(),
-            summary.images_registered
-        ));
-    }
-
-    let model_dir = out.join(MODEL_DIR);
-    std::fs::create_dir_all(&model_dir).map_err(|e| SfmError::io(&model_dir, e))?;
-    for f in MODEL_FILES {
-        let from = best_dir.join(f);
-        std::fs::copy(&from, model_dir.join(f)).map_err(|e| SfmError::io(&from, e))?;
-    }
-    summary.write(out)?;
-    timings.write(out)?;
-    Ok(SfmOutcome { summary, timings })
+    Ok(Kept {
+        dir: best.clone(),
+        summary,
+    })
 }
 
 #[cfg(test)]
@@ -671,5 +714,79 @@ mod tests {
         o.min_registered_share = 1.5;
         assert!(run(&o).contains("min_registered_share 1.5"));
         assert!(!out.exists() && !work.exists());
+    }
+
+    fn model_of(names: &[&str]) -> crate::colmap::Model {
+        use crate::colmap::{Camera, Image, Model};
+        let mut m = Model::default();
+        m.cameras.insert(
+            1,
+            Camera {
+                id: 1,
+                model: CameraModel::SimpleRadial,
+                width: 64,
+                height: 48,
+                params: vec![50.0, 32.0, 24.0, 0.0],
+            },
+        );
+        for (i, n) in names.iter().enumerate() {
+            let id = i as u32 + 1;
+            m.images.insert(
+                id,
+                Image {
+                    id,
+                    qvec: [1.0, 0.0, 0.0, 0.0],
+                    tvec: [0.0; 3],
+                    camera_id: 1,
+                    name: (*n).into(),
+                    points2d: vec![],
+                },
+            );
+        }
+        m
+    }
+
+    #[test]
+    fn the_largest_model_is_kept_and_a_small_share_is_refused_by_name() {
+        let d = tempfile::tempdir().unwrap();
+        let sparse = d.path();
+        let names: Vec<String> = ["a", "b", "c", "d", "e", "f"]
+            .map(|n| format!("{n}.jpg"))
+            .to_vec();
+        for (n, imgs) in [
+            ("0", &["e.jpg"][..]),
+            ("1", &["a.jpg", "b.jpg", "c.jpg"][..]),
+        ] {
+            let dir = sparse.join(n);
+            std::fs::create_dir(&dir).unwrap();
+            binary::write_binary(&model_of(imgs), &dir).unwrap();
+        }
+        let k = keep_largest(sparse, &names, "COLMAP 3.8", Matcher::Exhaustive, 0.5).unwrap();
+        assert!(k.dir.ends_with("1"), "{}", k.dir.display());
+        assert_eq!(k.summary.images_registered, 3);
+        assert_eq!(k.summary.left_out, ["d.jpg", "e.jpg", "f.jpg"]);
+        assert_eq!(
+            k.summary.other_models,
+            [OtherModel {
+                images_registered: 1,
+                images: vec!["e.jpg".into()]
+            }]
+        );
+        let e = keep_largest(sparse, &names, "COLMAP 3.8", Matcher::Exhaustive, 0.75)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("registered only 3 of 6 photos (50 %, below min_registered_share = 0.75)")
+                && e.contains("left out: d.jpg, e.jpg, f.jpg")
+                && e.contains("1 disconnected model(s), of 1 photos"),
+            "{e}"
+        );
+        let empty = tempfile::tempdir().unwrap();
+        let e = keep_largest(empty.path(), &names, "v", Matcher::Exhaustive, 0.5)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("COLMAP registered no photo"), "{e}");
     }
 }

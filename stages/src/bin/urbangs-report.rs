@@ -36,6 +36,7 @@ use urbangs_artifacts::report::{
 };
 use urbangs_artifacts::run_record::{JobState, RunRecord};
 use urbangs_artifacts::scene::Scene;
+use urbangs_artifacts::sfm::summary::SfmSummary;
 use urbangs_engine::image::ImageF32;
 use urbangs_engine::loss::dnormal::depth_to_normals;
 use urbangs_engine::mesh::preview::{orbit_cameras, render_mesh, simplify};
@@ -126,6 +127,11 @@ impl Stage for ReportStage {
             help: "Mesh artifact (previews; mesh.glb and mesh.ply are linked)",
             required: false,
         },
+        InputDecl {
+            name: "sfm",
+            help: "Structure-from-motion artifact (its sfm.json summary)",
+            required: false,
+        },
     ];
     const OUTPUT_KIND: &'static str = report::KIND;
     const OUTPUT_SCHEMA: u32 = report::SCHEMA_VERSION;
@@ -167,6 +173,9 @@ impl Stage for ReportStage {
         sagp_section(ctx, &out, &mut r)?;
         partition_section(ctx, &out, &mut r)?;
         mesh_section(ctx, p, scene.as_ref(), &out, &mut r)?;
+        if let Some(d) = opt_input(ctx, "sfm") {
+            r.sfm = Some(SfmSummary::read(&d)?);
+        }
         let html = render_html(&r);
         let path = out.join(HTML_FILE);
         std::fs::write(&path, html).with_context(|| format!("writing {}", path.display()))?;
