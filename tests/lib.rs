@@ -61,3 +61,20 @@ pub fn stage_bin(name: &str) -> PathBuf {
     });
     bin(name)
 }
+
+/// Whether a test can use an external tool (`present`). Without it the
+/// test is skipped loudly: this says so on stderr and returns `false` —
+/// unless `URBANGS_REQUIRE_TOOLS=1` (CI), where a missing tool fails the
+/// test. `install` says how to get it.
+pub fn tool_available(present: bool, tool: &str, install: &str) -> bool {
+    if present {
+        return true;
+    }
+    let require = std::env::var("URBANGS_REQUIRE_TOOLS").is_ok_and(|v| v == "1");
+    assert!(
+        !require,
+        "URBANGS_REQUIRE_TOOLS=1 but {tool} is not installed; {install}"
+    );
+    eprintln!("SKIPPED: {tool} is not installed ({install}); this test did not run");
+    false
+}

@@ -31,8 +31,9 @@
 //! `convert`, the converting stage reads `path` as its `$dataset`, every
 //! other `$dataset` input is that stage's artifact, and `${dataset.kind}`
 //! is the kind it writes. Otherwise the converting stage is skipped, like
-//! `from` while `path` is set, and inputs that name it directly are left
-//! unwired (so a stage can take its artifact as an optional input).
+//! `from` while `path` is set: its `$dataset` input and the inputs that
+//! name it are left unwired (so a stage can take its artifact as an
+//! optional input).
 
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
@@ -393,9 +394,13 @@ impl Pipeline {
             }
             let mut inputs = BTreeMap::new();
             for (name, r) in &def.inputs {
-                let unwired = !dataset.kinds_converted_by(r).is_empty()
-                    && conversion.as_ref().is_none_or(|c| c.stage != *r);
-                if unwired {
+                // A converter that is not in force reads nothing and is read
+                // by nobody.
+                let inactive = |stage: &str| {
+                    !dataset.kinds_converted_by(stage).is_empty()
+                        && conversion.as_ref().is_none_or(|c| c.stage != stage)
+                };
+                if inactive(r) || (r == DATASET_REF && inactive(id)) {
                     continue;
                 }
                 let src = if r == DATASET_REF {
@@ -860,6 +865,7 @@ mod tests {
 
         // The generated dataset: conv is skipped and report's `s` unwired.
         let p = load(&[]).unwrap();
+        assert!(p.stages[conv].inputs.is_empty());
         assert_eq!(p.stages[import].inputs["d"], Source::Stage(gen_));
         assert_eq!(p.stages[import].params["kind"], "mill19");
         assert!(!p.stages[report].inputs.contains_key("s"));

@@ -5,7 +5,7 @@
 mod runner_common;
 
 use runner_common::Env;
-use urbangs_runner::pipeline::{Override, Pipeline};
+use urbangs_runner::pipeline::{Override, Pipeline, Source};
 
 fn expect_error(yaml: &str, args: &[&str], needle: &str) {
     let env = Env::new(yaml);
@@ -165,8 +165,9 @@ fn stages_dispatch_git_style() {
     assert_eq!(out.status.code(), Some(2));
 }
 
-const STAGES: [&str; 11] = [
+const STAGES: [&str; 12] = [
     "synth",
+    "sfm",
     "import",
     "priors",
     "coarse",
@@ -212,6 +213,26 @@ fn default_pipeline_is_the_whole_urbangs_pipeline() {
         p.stages[p.stage_index("import").unwrap()].params["kind"],
         "colmap"
     );
+    let sfm = p.stage_index("sfm").unwrap();
+    assert!(p.is_skipped(sfm));
+    let report = &p.stages[p.stage_index("report").unwrap()];
+    assert!(!report.inputs.contains_key("sfm"));
+    // A folder of photos: sfm reads it, import reads sfm's COLMAP dataset.
+    let p = Pipeline::load(
+        &path,
+        &[set("dataset.path=/data/photos"), set("dataset.kind=images")],
+    )
+    .unwrap();
+    let sfm = p.stage_index("sfm").unwrap();
+    let import = &p.stages[p.stage_index("import").unwrap()];
+    assert_eq!(import.params["kind"], "colmap");
+    assert_eq!(import.inputs["dataset"], Source::Stage(sfm));
+    assert_eq!(
+        p.stages[sfm].inputs["images"],
+        Source::External("/data/photos".into())
+    );
+    assert!(p.is_skipped(p.stage_index("synth").unwrap()));
+    assert!(p.needed(None)[sfm]);
 
     for format in ["mermaid", "dot"] {
         let env = Env::new("");
