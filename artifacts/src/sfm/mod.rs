@@ -397,6 +397,20 @@ fn mapper_models(sparse: &Path) -> Result<Vec<(usize, u64, PathBuf)>, SfmError> 
     Ok(models)
 }
 
+/// The matcher (and why) and the commands for the photos `names` of
+/// `photos_dir`, to be copied into `out`.
+fn plan(
+    opts: &SfmOptions,
+    photos_dir: &Path,
+    names: &[String],
+    out: &Path,
+    work: &Path,
+) -> Result<(Matcher, String, Commands), SfmError> {
+    let (matcher, why) = choose_matcher(opts, photos_dir, names)?;
+    let cmds = build_commands(opts, matcher, &out.join(IMAGES_DIR), work)?;
+    Ok((matcher, why, cmds))
+}
+
 /// Runs the whole reconstruction (see the module doc).
 pub fn run_sfm(
     photos_dir: &Path,
@@ -415,6 +429,9 @@ pub fn run_sfm(
             photos::PHOTO_EXTENSIONS.join(", ")
         )));
     }
+    // Everything that can refuse the options runs before COLMAP is looked
+    // for or anything is copied.
+    let (matcher, why, cmds) = plan(opts, photos_dir, &names, out, work)?;
     let colmap = Colmap::locate()?;
     events.info(format!(
         "{} photos in {}; {}",
@@ -422,13 +439,8 @@ pub fn run_sfm(
         photos_dir.display(),
         colmap.version
     ));
-    let images = out.join(IMAGES_DIR);
-    // The commands are checked (extra options) before anything is copied.
-    build_commands(opts, Matcher::Exhaustive, &images, work)?;
-    photos::copy_photos(photos_dir, &names, &images)?;
-    let (matcher, why) = choose_matcher(opts, &images, &names)?;
     events.info(format!("matcher: {} ({why})", matcher.name()));
-    let cmds = build_commands(opts, matcher, &images, work)?;
+    photos::copy_photos(photos_dir, &names, &out.join(IMAGES_DIR))?;
 
     clear_work(work)?;
     let list = work.join(IMAGE_LIST);
@@ -713,6 +725,21 @@ mod tests {
         let mut o = opts();
         o.min_registered_share = 1.5;
         assert!(run(&o).contains("min_registered_share 1.5"));
+        std::fs::write(photos.join("c.tif"), b"x").unwrap();
+        o = opts();
+        o.extra = vec!["SpatialMatching.max_distance=10".into()];
+        assert!(run(&o).contains("for another matcher"));
+        assert!(!out.exists() && !work.exists());
+        // An option of the matcher chosen is accepted.
+        o.matcher = Matcher::Sequential;
+        o.extra = vec!["SequentialMatching.quadratic_overlap=0".into()];
+        let names = photos::find_photos(&photos).unwrap();
+        let (m, _, cmds) = plan(&o, &photos, &names, &out, &work).unwrap();
+        assert_eq!(m, Matcher::Sequential);
+        assert_eq!(
+            cmds.matcher.options["SequentialMatching.quadratic_overlap"],
+            "0"
+        );
         assert!(!out.exists() && !work.exists());
     }
 
