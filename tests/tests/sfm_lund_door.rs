@@ -153,6 +153,23 @@ fn sfm_recovers_the_lund_door_cameras_from_its_photos() {
         run.stdout,
         run.stderr
     );
+    // COLMAP's progress lines became progress events, and its own log is
+    // in the stage log.
+    for msg in [
+        "12/12 features: photos done",
+        "matching: blocks of photo pairs done",
+        "mapping: photos registered",
+    ] {
+        assert!(
+            run.stdout.contains(msg),
+            "no progress '{msg}':\n{}",
+            run.stdout
+        );
+    }
+    let log = std::fs::read_to_string(sfm_job.unwrap()["log"].as_str().expect("the sfm job's log"))
+        .unwrap();
+    assert!(log.contains("Processed file [12/12]") && log.contains("Bundle adjustment report"));
+
     let dir = sfm_artifact(env);
     let summary = SfmSummary::read(&dir).unwrap();
     let model = read_model(&dir.join("sparse/0")).unwrap();
@@ -332,4 +349,64 @@ fn sfm_errors_say_what_to_change() {
         .collect();
     left.sort();
     assert_eq!(left, ["n0.png", "n1.png", "n2.png", "notes.txt"]);
+}
+
+/// A stand-in `colmap` that only prints a version banner.
+fn fake_colmap(dir: &Path, version: &str) -> PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let path = dir.join(format!("colmap-{version}"));
+    std::fs::write(
+        &path,
+        format!("#!/bin/sh\necho 'COLMAP {version} -- Structure-from-Motion'\n"),
+    )
+    .unwrap();
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
+    path
+}
+
+#[test]
+fn another_colmap_version_is_another_cache_key() {
+    let yaml = "dataset: {path: @/photos, kind: images, convert: {images: {stage: sfm, kind: colmap}}}\n\
+                stages:\n  sfm: {run: sfm, inputs: {images: $dataset}}\n";
+    let mut env = Env::new(yaml);
+    env.stage_path = Some(
+        urbangs_tests::stage_bin("urbangs-sfm")
+            .parent()
+            .expect("bin dir")
+            .to_path_buf(),
+    );
+    std::fs::create_dir(env.path("photos")).unwrap();
+    for i in 0..3 {
+        noise_png(&env.path(&format!("photos/n{i}.png")), i);
+    }
+    let key = |colmap: &Path| -> String {
+        let out = env
+            .command()
+            .env(PROGRAM_ENV, colmap)
+            .arg("status")
+            .arg(env.pipeline())
+            .arg("--workspace")
+            .arg(env.ws())
+            .arg("--json")
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let rows: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+        let sfm = rows
+            .into_iter()
+            .find(|r| r["stage"] == "sfm")
+            .expect("an sfm row");
+        sfm["key"].as_str().expect("a key").to_owned()
+    };
+    let (a, b) = (
+        fake_colmap(env.root(), "3.8"),
+        fake_colmap(env.root(), "3.9"),
+    );
+    let k38 = key(&a);
+    assert_eq!(k38, key(&a));
+    assert_ne!(k38, key(&b), "the COLMAP version is not in the key");
 }

@@ -5,12 +5,20 @@
 //! The program is `$URBANGS_COLMAP` when set, else `colmap` on `PATH`.
 //! Every command runs with `QT_QPA_PLATFORM=offscreen` (COLMAP links Qt
 //! and would otherwise look for a display).
+//!
+//! COLMAP 3.8's worker threads can, rarely, deadlock (seen once in a few
+//! dozen matcher runs on a loaded machine: every thread asleep on a futex,
+//! for good). A working COLMAP always uses CPU, so a command whose CPU time
+//! (Linux `/proc`) stands still for [`Colmap::stall`] is killed and
+//! reported as [`SfmError::Stalled`]; the caller may run it again.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::io::{BufRead, BufReader, Read};
 use std::path::PathBuf;
-use std::process::{Command, Stdio};
-use std::sync::mpsc;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
+use std::time::{Duration, Instant};
 
 use super::SfmError;
 
@@ -20,6 +28,10 @@ pub const PROGRAM_ENV: &str = "URBANGS_COLMAP";
 pub const INSTALL_HINT: &str = "install COLMAP: `apt-get install colmap` on Debian or Ubuntu (the package `colmap`), or point URBANGS_COLMAP at the program";
 /// Lines of COLMAP's output quoted when a command fails.
 const TAIL_LINES: usize = 25;
+/// CPU time standing still this long means COLMAP is deadlocked: even
+/// reading photos or writing the database uses some CPU every second.
+pub const STALL: Duration = Duration::from_secs(60);
+const POLL: Duration = Duration::from_millis(500);
 
 /// A located COLMAP program and its version line.
 #[derive(Clone, Debug)]
@@ -27,6 +39,62 @@ pub struct Colmap {
     pub program: PathBuf,
     /// `COLMAP 3.8 (Commit Unknown on Unknown without CUDA)`.
     pub version: String,
+    /// How long a command may use no CPU before it counts as deadlocked.
+    pub stall: Duration,
+}
+
+/// User plus system CPU ticks of process `pid`, all threads (`None`
+/// where `/proc` cannot tell).
+fn cpu_ticks(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // After the parenthesised name come state, ppid, ...: utime is the
+    // 12th of those fields and stime the 13th.
+    let mut rest = stat.rsplit_once(')')?.1.split_whitespace().skip(11);
+    let utime: u64 = rest.next()?.parse().ok()?;
+    let stime: u64 = rest.next()?.parse().ok()?;
+    Some(utime + stime)
+}
+
+/// Kills `child` once its CPU time has stood still for `stall` (and sets
+/// `stalled`), unless `finished` is set first.
+fn watch(
+    child: Arc<Mutex<Child>>,
+    stall: Duration,
+    finished: Arc<AtomicBool>,
+    stalled: Arc<AtomicBool>,
+) {
+    let pid = child.lock().expect("child lock").id();
+    let Some(mut last) = cpu_ticks(pid) else {
+        return;
+    };
+    let mut since = Instant::now();
+    while !finished.load(Ordering::Relaxed) {
+        std::thread::sleep(POLL);
+        match cpu_ticks(pid) {
+            Some(t) if t != last => (last, since) = (t, Instant::now()),
+            Some(_) => {}
+            None => return,
+        }
+        if since.elapsed() >= stall {
+            let mut c = child.lock().expect("child lock");
+            if matches!(c.try_wait(), Ok(None)) {
+                stalled.store(true, Ordering::Relaxed);
+                let _ = c.kill();
+            }
+            return;
+        }
+    }
+}
+
+/// Waits for `child` without holding its lock, so the watchdog can still
+/// kill it.
+fn wait(child: &Mutex<Child>) -> std::io::Result<ExitStatus> {
+    loop {
+        if let Some(status) = child.lock().expect("child lock").try_wait()? {
+            return Ok(status);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 fn program() -> PathBuf {
@@ -85,7 +153,11 @@ impl Colmap {
                 text.lines().next().unwrap_or_default()
             ))
         })?;
-        Ok(Colmap { program, version })
+        Ok(Colmap {
+            program,
+            version,
+            stall: STALL,
+        })
     }
 
     /// The version for the stage's identity, or why there is none (the
@@ -139,6 +211,14 @@ impl Colmap {
         })
         .collect();
         drop(tx);
+        let child = Arc::new(Mutex::new(child));
+        let finished = Arc::new(AtomicBool::new(false));
+        let stalled = Arc::new(AtomicBool::new(false));
+        let watchdog = {
+            let (child, finished, stalled) = (child.clone(), finished.clone(), stalled.clone());
+            let stall = self.stall;
+            std::thread::spawn(move || watch(child, stall, finished, stalled))
+        };
         let mut tail = VecDeque::with_capacity(TAIL_LINES);
         for line in rx {
             on_line(&line);
@@ -150,13 +230,23 @@ impl Colmap {
         for r in readers {
             let _ = r.join();
         }
-        let status = child
-            .wait()
-            .map_err(|e| SfmError::Colmap(format!("waiting for colmap {}: {e}", cmd.subcommand)))?;
+        let status = wait(&child)
+            .map_err(|e| SfmError::Colmap(format!("waiting for colmap {}: {e}", cmd.subcommand)));
+        finished.store(true, Ordering::Relaxed);
+        let _ = watchdog.join();
+        let status = status?;
+        let tail: Vec<String> = tail.into_iter().collect();
+        if stalled.load(Ordering::Relaxed) {
+            return Err(SfmError::Stalled(format!(
+                "colmap {} used no CPU for {} s and was stopped; its last lines:\n{}",
+                cmd.subcommand,
+                self.stall.as_secs(),
+                tail.join("\n")
+            )));
+        }
         if status.success() {
             return Ok(());
         }
-        let tail: Vec<String> = tail.into_iter().collect();
         Err(SfmError::Colmap(format!(
             "colmap {} failed ({status}); its last lines:\n{}",
             cmd.subcommand,
@@ -231,6 +321,42 @@ mod tests {
         );
         assert_eq!(parse_version("usage: something else"), None);
         assert_eq!(parse_version(""), None);
+    }
+
+    #[test]
+    fn a_command_that_uses_no_cpu_is_stopped_as_stalled() {
+        use std::os::unix::fs::PermissionsExt;
+        let d = tempfile::tempdir().unwrap();
+        let script = d.path().join("colmap");
+        std::fs::write(&script, "#!/bin/sh\necho started\nexec sleep 30\n").unwrap();
+        std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let c = Colmap {
+            program: script.clone(),
+            version: "test".into(),
+            stall: Duration::from_secs(2),
+        };
+        let start = Instant::now();
+        let mut lines = Vec::new();
+        let e = c
+            .run(&ColmapCommand::new("mapper"), &mut |l| {
+                lines.push(l.to_owned())
+            })
+            .unwrap_err();
+        assert!(matches!(e, SfmError::Stalled(_)), "{e}");
+        assert!(e.to_string().contains("used no CPU for 2 s"), "{e}");
+        assert_eq!(lines, ["started"]);
+        assert!(start.elapsed() < Duration::from_secs(20));
+
+        // A command that fails is a failure, not a stall.
+        std::fs::write(&script, "#!/bin/sh\necho oops\nexit 3\n").unwrap();
+        let e = c
+            .run(&ColmapCommand::new("mapper"), &mut |_| {})
+            .unwrap_err();
+        assert!(matches!(e, SfmError::Colmap(_)), "{e}");
+        assert!(
+            e.to_string().contains("failed (exit status: 3)") && e.to_string().contains("oops"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -52,6 +52,8 @@ const WORK_SPARSE: &str = "sparse";
 pub const MIN_PHOTOS: usize = 3;
 /// Left-out photos named in full in an error message; the rest are counted.
 const NAMES_SHOWN: usize = 20;
+/// Runs of a COLMAP command that deadlocked, before giving up.
+const ATTEMPTS: usize = 3;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SfmError {
@@ -72,6 +74,9 @@ pub enum SfmError {
     /// COLMAP ran but the model is not good enough to use.
     #[error("{0}")]
     Reconstruction(String),
+    /// A COLMAP command deadlocked and was stopped (see [`colmap_cli`]).
+    #[error("{0}")]
+    Stalled(String),
 }
 
 impl SfmError {
@@ -368,6 +373,11 @@ fn clear_work(work: &Path) -> Result<(), SfmError> {
             std::fs::remove_file(&p).map_err(|e| SfmError::io(&p, e))?;
         }
     }
+    clear_work_models(work)
+}
+
+/// An empty `WORK/sparse` for the mapper.
+fn clear_work_models(work: &Path) -> Result<(), SfmError> {
     let sparse = work.join(WORK_SPARSE);
     if sparse.exists() {
         std::fs::remove_dir_all(&sparse).map_err(|e| SfmError::io(&sparse, e))?;
@@ -409,6 +419,34 @@ fn plan(
     let (matcher, why) = choose_matcher(opts, photos_dir, names)?;
     let cmds = build_commands(opts, matcher, &out.join(IMAGES_DIR), work)?;
     Ok((matcher, why, cmds))
+}
+
+/// Runs one COLMAP command, its output to the stage log and its progress
+/// lines to `events` (`photos`: the mapper's total).
+fn run_phase(
+    colmap: &Colmap,
+    cmd: &ColmapCommand,
+    photos: u64,
+    events: &EventSink,
+) -> Result<(), SfmError> {
+    colmap.run(cmd, &mut |line| {
+        eprintln!("{line}");
+        let Some(e) = log::parse_line(line) else {
+            return;
+        };
+        let (done, total, msg) = match e {
+            LogEvent::Extracted { done, total } => (done, total, "features: photos done"),
+            LogEvent::MatchedBlock { done, total } => {
+                (done, total, "matching: blocks of photo pairs done")
+            }
+            LogEvent::MatchedImage { done, total } => (done, total, "matching: photos done"),
+            LogEvent::Initialized => (2, photos, "mapping: photos registered"),
+            LogEvent::Registered { registered } => {
+                (registered, photos, "mapping: photos registered")
+            }
+        };
+        events.progress(done, total, msg, &[]);
+    })
 }
 
 /// Runs the whole reconstruction (see the module doc).
@@ -456,25 +494,21 @@ pub fn run_sfm(
     for (cmd, seconds) in phases {
         events.info(format!("running {}", cmd.display()));
         let start = Instant::now();
-        let ran = colmap.run(cmd, &mut |line| {
-            eprintln!("{line}");
-            if let Some(e) = log::parse_line(line) {
-                let (done, total, msg) = match e {
-                    LogEvent::Extracted { done, total } => (done, total, "features: photos done"),
-                    LogEvent::MatchedBlock { done, total } => {
-                        (done, total, "matching: blocks of photo pairs done")
+        let mut attempt = 1;
+        let ran = loop {
+            match run_phase(&colmap, cmd, total, events) {
+                Err(SfmError::Stalled(msg)) if attempt < ATTEMPTS => {
+                    attempt += 1;
+                    events.warn(format!(
+                        "{msg}\nrunning it again (attempt {attempt} of {ATTEMPTS}); COLMAP keeps what the database already holds"
+                    ));
+                    if cmd.subcommand == "mapper" {
+                        clear_work_models(work)?;
                     }
-                    LogEvent::MatchedImage { done, total } => {
-                        (done, total, "matching: photos done")
-                    }
-                    LogEvent::Initialized => (2, total, "mapping: photos registered"),
-                    LogEvent::Registered { registered } => {
-                        (registered, total, "mapping: photos registered")
-                    }
-                };
-                events.progress(done, total, msg, &[]);
+                }
+                r => break r,
             }
-        });
+        };
         *seconds = start.elapsed().as_secs_f64();
         match ran {
             // The mapper exits non-zero when it builds no model at all.
