@@ -18,6 +18,11 @@ pub enum JobState {
     Failed,
     /// Not run because an upstream stage failed.
     Blocked,
+    /// Started and not finished when the record was last written: still
+    /// running if the run's runner is alive, else the runner was killed.
+    Running,
+    /// Stopped by Ctrl-C / SIGTERM; published nothing.
+    Interrupted,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]

@@ -438,8 +438,10 @@ fn entry_pipeline(entry: &Entry, cli: &[Override]) -> anyhow::Result<Pipeline> {
 }
 
 /// `--dry-run`: per entry, what `urbangs run --dry-run` would print.
-pub fn dry_run(batch: &Batch, opts: &BatchOptions) -> anyhow::Result<()> {
+/// Returns the names of the entries that cannot run as configured.
+pub fn dry_run(batch: &Batch, opts: &BatchOptions) -> anyhow::Result<Vec<String>> {
     let mut infos = StageInfos::default();
+    let mut bad = Vec::new();
     for entry in select(batch, &opts.only)? {
         println!("== {} ({})", entry.name, entry.pipeline.display());
         let prepared = entry_pipeline(entry, &opts.set).and_then(|p| {
@@ -447,18 +449,23 @@ pub fn dry_run(batch: &Batch, opts: &BatchOptions) -> anyhow::Result<()> {
             let n = p.stages.len();
             let needed = p.needed(None);
             let forced = vec![false; n];
-            let k = status::print_dry_run(&model, &needed, &forced);
-            println!("   {k} job(s) or stage(s) would run");
-            Ok(())
+            let d = status::print_dry_run(&model, &needed, &forced);
+            println!("   {} job(s) or stage(s) would run", d.would_run);
+            Ok(d.errors)
         });
-        if let Err(e) = prepared {
-            println!("   error: {e:#}");
+        match prepared {
+            Ok(0) => {}
+            Ok(_) => bad.push(entry.name.clone()),
+            Err(e) => {
+                println!("   error: {e:#}");
+                bad.push(entry.name.clone());
+            }
         }
     }
     println!(
         "dry run: a stage two entries configure identically runs once; its key is known only once its inputs exist"
     );
-    Ok(())
+    Ok(bad)
 }
 
 /// Runs every selected entry (a failed one does not stop the others), then
@@ -717,7 +724,10 @@ fn fill_costs(ws: &Workspace, results: &mut [EntryResult]) {
                     executed_in: None,
                 };
                 match j.state {
-                    JobState::Executed | JobState::Failed => {
+                    JobState::Executed
+                    | JobState::Failed
+                    | JobState::Running
+                    | JobState::Interrupted => {
                         c.wall_s = j.wall_s;
                         c.peak_rss_kib = j.peak_rss_kib;
                         c.executed_in = Some(run_id.clone());

@@ -91,32 +91,91 @@ pub fn hash_external(path: &Path) -> Result<String, ManifestError> {
     }
 }
 
-/// Is `dir` a complete artifact of this kind and key? Checks kind, schema
-/// and that every listed file exists with its size; the full re-hash is done
-/// once, when the artifact is published (hashing every model on every run
-/// would dominate small runs).
-pub fn check_published(dir: &Path, kind: &str, schema: u32, key: &str) -> Result<Manifest, String> {
-    let m = Manifest::read_expecting(dir, kind, schema).map_err(|e| e.to_string())?;
+/// Why a published artifact cannot be used as a cache hit.
+#[derive(Debug)]
+pub enum Unusable {
+    /// Not a complete artifact of this job (another kind, schema or key, a
+    /// file missing): the job simply runs again.
+    Stale(String),
+    /// A file changed after the artifact was published. Never silently
+    /// replaced or trusted: the user is told which file, and reruns the
+    /// producing stage with `--force`.
+    Modified(String),
+}
+
+impl std::fmt::Display for Unusable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Unusable::Stale(s) | Unusable::Modified(s) => f.write_str(s),
+        }
+    }
+}
+
+/// Is `dir` a complete, unmodified artifact of this kind and key? Checks
+/// kind, schema and every listed file's size, and re-hashes exactly the
+/// files whose modification time is later than the manifest's: stages write
+/// the manifest last, so a file newer than it was changed after publishing.
+/// (Hashing every model on every run would dominate small runs; the stages
+/// themselves re-hash the inputs they read.)
+pub fn check_published(
+    dir: &Path,
+    kind: &str,
+    schema: u32,
+    key: &str,
+) -> Result<Manifest, Unusable> {
+    let m =
+        Manifest::read_expecting(dir, kind, schema).map_err(|e| Unusable::Stale(e.to_string()))?;
     if m.cache_key.as_deref() != Some(key) {
-        return Err(format!(
+        return Err(Unusable::Stale(format!(
             "{}: manifest cache key {:?} does not match its directory",
             dir.display(),
             m.cache_key
-        ));
+        )));
     }
+    let published = std::fs::metadata(dir.join(manifest::MANIFEST_FILE))
+        .and_then(|meta| meta.modified())
+        .ok();
+    let modified = |file: &str, how: String| {
+        Unusable::Modified(format!(
+            "{}: '{file}' {how} after the artifact was published; \
+             rerun its stage with --force to recompute it",
+            dir.display()
+        ))
+    };
     for f in &m.files {
-        match std::fs::metadata(dir.join(&f.path)) {
-            Ok(meta) if meta.len() == f.size => {}
-            Ok(meta) => {
-                return Err(format!(
-                    "{}: '{}' has {} bytes, manifest says {}",
+        let path = dir.join(&f.path);
+        let meta = match std::fs::metadata(&path) {
+            Ok(meta) => meta,
+            Err(_) => {
+                return Err(Unusable::Stale(format!(
+                    "{}: '{}' is missing",
                     dir.display(),
-                    f.path,
+                    f.path
+                )));
+            }
+        };
+        if meta.len() != f.size {
+            return Err(modified(
+                &f.path,
+                format!(
+                    "has {} bytes where the manifest says {}: it was changed",
                     meta.len(),
                     f.size
+                ),
+            ));
+        }
+        let newer = match (meta.modified().ok(), published) {
+            (Some(t), Some(p)) => t > p,
+            _ => true,
+        };
+        if newer {
+            let hash = manifest::hash_file(&path).map_err(|e| Unusable::Stale(e.to_string()))?;
+            if hash != f.blake3 {
+                return Err(modified(
+                    &f.path,
+                    "no longer matches its blake3 hash: it was changed".into(),
                 ));
             }
-            Err(_) => return Err(format!("{}: '{}' is missing", dir.display(), f.path)),
         }
     }
     Ok(m)

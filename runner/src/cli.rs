@@ -24,7 +24,7 @@ use crate::run::{self, RunOptions};
 use crate::signals;
 use crate::stageinfo::{self, StageInfos};
 use crate::status;
-use crate::workspace::{Workspace, WorkspaceLock};
+use crate::workspace::{self, Workspace, WorkspaceLock};
 
 const SUBCOMMANDS: &[&str] = &["run", "batch", "status", "dag", "gc", "report", "help"];
 /// Flags that only a stage executable takes: `urbangs report --out DIR`
@@ -451,7 +451,16 @@ fn batch_cmd(a: BatchArgs, argv: &[String]) -> Result<ExitCode, Fail> {
     };
     config(batch::select(&b, &opts.only))?;
     if a.dry_run {
-        config(batch::dry_run(&b, &opts))?;
+        let bad = config(batch::dry_run(&b, &opts))?;
+        if !bad.is_empty() {
+            eprintln!(
+                "error: {} entr{} cannot run as configured: {}",
+                bad.len(),
+                if bad.len() == 1 { "y" } else { "ies" },
+                bad.join(", ")
+            );
+            return Ok(ExitCode::from(2));
+        }
         return Ok(ExitCode::SUCCESS);
     }
     let mut progress = Progress::new();
@@ -500,8 +509,15 @@ fn run_cmd(a: RunArgs, argv: &[String]) -> Result<ExitCode, Fail> {
     let ws = Workspace::new(&a.common.workspace);
     let model = config(Model::prepare(&p, &ws, &mut StageInfos::default()))?;
     if a.dry_run {
-        let n = status::print_dry_run(&model, &needed, &forced);
-        println!("dry run: {n} job(s) or stage(s) would run");
+        let d = status::print_dry_run(&model, &needed, &forced);
+        println!("dry run: {} job(s) or stage(s) would run", d.would_run);
+        if d.errors > 0 {
+            eprintln!(
+                "error: {} stage(s) cannot run as configured (the 'error' rows above)",
+                d.errors
+            );
+            return Ok(ExitCode::from(2));
+        }
         return Ok(ExitCode::SUCCESS);
     }
     let mut progress = Progress::new();
@@ -535,8 +551,14 @@ fn run_cmd(a: RunArgs, argv: &[String]) -> Result<ExitCode, Fail> {
 /// (exit 3 when another run holds it), remove the unfinished outputs an
 /// interrupted run left, and install the Ctrl-C handlers.
 fn begin(ws: &Workspace, progress: &mut Progress) -> Result<WorkspaceLock, Fail> {
-    let lock = ws.lock().map_err(|e| Fail(3, e))?;
+    // Exit 3 is reserved for "another run holds the lock"; a workspace that
+    // cannot be one (a file, no permission) is a bad argument.
+    let lock = ws.lock().map_err(|e| {
+        let code = if e.is::<workspace::Locked>() { 3 } else { 2 };
+        Fail(code, e)
+    })?;
     let swept = ws.sweep_partials().map_err(|e| Fail(1, e))?;
+    ws.sweep_record_temporaries().map_err(|e| Fail(1, e))?;
     if swept > 0 {
         progress.line(&format!(
             "removed {swept} unfinished output(s) left by an interrupted run"

@@ -269,9 +269,42 @@ impl Override {
         }
         let yaml: yaml_serde::Value = yaml_serde::from_str(v)
             .map_err(|e| anyhow!("--set '{s}': the value is not valid YAML: {e}"))?;
+        if let Some(at) = non_finite(&yaml, k.trim()) {
+            bail!("--set '{s}': {at} is not a finite number; parameters must be finite");
+        }
         let value = serde_json::to_value(yaml)
             .map_err(|e| anyhow!("--set '{s}': the value cannot be used as a parameter: {e}"))?;
         Ok(Override { path, value })
+    }
+}
+
+/// The dotted path (under `prefix`) of the first NaN or infinite number in
+/// a YAML value, if any.
+fn non_finite(v: &yaml_serde::Value, prefix: &str) -> Option<String> {
+    let join = |k: &str| {
+        if prefix.is_empty() {
+            k.to_owned()
+        } else {
+            format!("{prefix}.{k}")
+        }
+    };
+    match v {
+        yaml_serde::Value::Number(n) if n.as_f64().is_some_and(|f| !f.is_finite()) => Some(
+            format!("{} = {n}", if prefix.is_empty() { "value" } else { prefix }),
+        ),
+        yaml_serde::Value::Sequence(items) => items
+            .iter()
+            .enumerate()
+            .find_map(|(i, x)| non_finite(x, &format!("{prefix}[{i}]"))),
+        yaml_serde::Value::Mapping(m) => m.iter().find_map(|(k, x)| {
+            let key = match k {
+                yaml_serde::Value::String(s) => s.clone(),
+                other => format!("{other:?}"),
+            };
+            non_finite(x, &join(&key))
+        }),
+        yaml_serde::Value::Tagged(t) => non_finite(&t.value, prefix),
+        _ => None,
     }
 }
 
@@ -287,6 +320,16 @@ impl Pipeline {
             // yaml_serde's message already carries "at line L column C".
             anyhow!("{}: {e}", path.display())
         })?;
+        // JSON has no NaN or infinity: serde would turn `.nan` into null and
+        // the stage would later complain about a null, so say it here.
+        if let Ok(doc) = yaml_serde::from_str::<yaml_serde::Value>(text)
+            && let Some(at) = non_finite(&doc, "")
+        {
+            bail!(
+                "{}: {at} is not a finite number; parameters must be finite",
+                path.display()
+            );
+        }
         let mut globals = file.params;
         let mut dataset = file.dataset;
         let mut defs = file.stages.0;

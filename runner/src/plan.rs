@@ -113,8 +113,12 @@ impl<'a> Model<'a> {
                             );
                         }
                     }
-                    params::resolve(&s.id, &exe, &info.describe.params, &s.params)
-                        .map_err(|e| anyhow::anyhow!("{}: {e}", pipeline.path.display()))?
+                    let params = params::resolve(&s.id, &exe, &info.describe.params, &s.params)
+                        .map_err(|e| anyhow::anyhow!("{}: {e}", pipeline.path.display()))?;
+                    infos.check_params(info, &params).map_err(|e| {
+                        anyhow::anyhow!("{}: stage '{}': {e}", pipeline.path.display(), s.id)
+                    })?;
+                    params
                 }
             };
             stages.push(Prepared { info, params });
@@ -238,7 +242,7 @@ impl<'a> Model<'a> {
 
     /// The job's published artifact, if complete. `Err` explains why an
     /// existing directory is not usable.
-    pub fn lookup(&self, job: &JobPlan) -> Result<Option<Produced>, String> {
+    pub fn lookup(&self, job: &JobPlan) -> Result<Option<Produced>, cache::Unusable> {
         let dir = self.artifact_dir(job);
         if !dir.exists() {
             return Ok(None);

@@ -13,7 +13,7 @@ use std::time::Duration;
 use anyhow::Context;
 use urbangs_artifacts::protocol::StageSpec;
 
-use crate::cache;
+use crate::cache::{self, Unusable};
 use crate::executor::{Executor, Finished, Launch};
 use crate::plan::{JobPlan, Model, Produced, StageOutput};
 use crate::progress::Progress;
@@ -113,7 +113,7 @@ pub fn run(
                     let _ = std::fs::remove_dir_all(&r.staging);
                     let j = &mut record.jobs[r.record];
                     fill_exit(j, &f);
-                    j.state = JobState::Failed;
+                    j.state = JobState::Interrupted;
                     j.error = Some("interrupted".into());
                 }
             }
@@ -167,6 +167,7 @@ pub fn run(
             }
             let mut outs = vec![None; jobs.len()];
             let mut remaining = 0;
+            let mut modified = false;
             for (i, job) in jobs.into_iter().enumerate() {
                 let label = job.label(p);
                 if !opts.forced[s] {
@@ -185,24 +186,38 @@ pub fn run(
                             continue;
                         }
                         Ok(None) => {}
-                        Err(why) => {
+                        Err(Unusable::Stale(why)) => {
                             progress.line(&format!(
                                 "[{label}] the published artifact is not usable ({why}); rerunning"
                             ));
+                        }
+                        Err(Unusable::Modified(why)) => {
+                            let msg = format!("{why} (`urbangs run --force {}`)", p.stages[s].id);
+                            progress.line(&format!("[{label}] FAILED: {msg}"));
+                            let mut j = JobRecord::new(
+                                &p.stages[s].id,
+                                job.item.as_ref().map(|i| i.index),
+                                JobState::Failed,
+                            );
+                            j.key = Some(job.key.clone());
+                            j.error = Some(msg);
+                            record.jobs.push(j);
+                            modified = true;
+                            continue;
                         }
                     }
                 }
                 remaining += 1;
                 queue.push((job, i));
             }
-            st[s] = if remaining == 0 {
-                St::Done(collect(fanned, outs))
-            } else {
-                St::Active {
+            st[s] = match (remaining, modified) {
+                (0, true) => St::Failed,
+                (0, false) => St::Done(collect(fanned, outs)),
+                _ => St::Active {
                     outs,
                     remaining,
-                    failed: false,
-                }
+                    failed: modified,
+                },
             };
             if let St::Done(o) = &st[s] {
                 outputs[s] = Some(o.clone());
@@ -233,11 +248,10 @@ pub fn run(
                     let mut j = JobRecord::new(
                         &p.stages[job.stage].id,
                         job.item.as_ref().map(|i| i.index),
-                        JobState::Failed,
+                        JobState::Running,
                     );
                     j.key = Some(job.key.clone());
                     j.log = Some(log.clone());
-                    j.error = Some("running (the runner stopped before the job finished)".into());
                     record.jobs.push(j);
                     let staging = ws.partial_dir(&p.stages[job.stage].id, &job.key, &run_id);
                     running.insert(

@@ -6,7 +6,7 @@
 //! defaults; the blake3 of the binary is part of every cache key, so a
 //! rebuilt stage invalidates its artifacts.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -84,10 +84,12 @@ pub fn not_found_message(stage_id: &str, run: &str) -> String {
     )
 }
 
-/// Describes executables, once per `run` name.
+/// Describes executables, once per `run` name, and remembers which
+/// parameter sets they accepted.
 #[derive(Default)]
 pub struct StageInfos {
     cache: HashMap<String, Option<StageInfo>>,
+    accepted: HashSet<(PathBuf, String)>,
 }
 
 impl StageInfos {
@@ -102,6 +104,28 @@ impl StageInfos {
         };
         self.cache.insert(run.to_owned(), info.clone());
         Ok(info)
+    }
+}
+
+impl StageInfos {
+    /// Asks the stage whether it accepts `params` (resolved over its
+    /// defaults): `Err` carries the stage's own reason.
+    pub fn check_params(&mut self, info: &StageInfo, params: &Value) -> anyhow::Result<()> {
+        let json = serde_json::to_string(params)?;
+        let key = (info.exe.clone(), json);
+        if self.accepted.contains(&key) {
+            return Ok(());
+        }
+        let out = Command::new(&info.exe)
+            .arg("--check-params")
+            .arg(&key.1)
+            .output()
+            .with_context(|| format!("cannot run {} --check-params", info.exe.display()))?;
+        if !out.status.success() {
+            bail!("{}", String::from_utf8_lossy(&out.stderr).trim());
+        }
+        self.accepted.insert(key);
+        Ok(())
     }
 }
 

@@ -5,7 +5,7 @@
 use serde::Serialize;
 
 use crate::plan::{JobPlan, Model, Produced, StageOutput};
-use crate::record::{JobState, RunRecord};
+use crate::record::{JobRecord, JobState, RunRecord};
 
 pub enum JobView {
     Cached(Produced),
@@ -90,7 +90,7 @@ pub fn snapshot(model: &Model, needed: &[bool], forced: &[bool]) -> Vec<StageVie
                     JobView::Cached(prod)
                 }
                 Ok(None) => JobView::NotCached,
-                Err(why) => JobView::Unusable(why),
+                Err(why) => JobView::Unusable(why.to_string()),
             };
             all &= matches!(v, JobView::Cached(_));
             items.push((job, v));
@@ -110,12 +110,37 @@ pub fn snapshot(model: &Model, needed: &[bool], forced: &[bool]) -> Vec<StageVie
     views
 }
 
+/// What a job's latest record says it is. A job recorded as running is
+/// running only while its run's runner (the pid at the end of the run id)
+/// holds the workspace lock; otherwise the runner died under it.
+fn last_state(record: &RunRecord, job: &JobRecord, live: Option<u32>) -> &'static str {
+    match job.state {
+        JobState::Executed => "executed",
+        JobState::Cached => "cached",
+        JobState::Failed => "failed",
+        JobState::Blocked => "blocked",
+        JobState::Interrupted => "interrupted",
+        JobState::Running => {
+            let runner = record
+                .run_id
+                .rsplit('-')
+                .next()
+                .and_then(|p| p.parse().ok());
+            if live.is_some() && live == runner {
+                "running"
+            } else {
+                "interrupted"
+            }
+        }
+    }
+}
+
 /// One row of `urbangs status`.
 #[derive(Debug, Serialize)]
 pub struct StatusRow {
     pub stage: String,
     pub item: Option<usize>,
-    /// cached | stale | failed | missing | skipped
+    /// cached | running | interrupted | failed | stale | missing | skipped
     pub state: &'static str,
     pub key: Option<String>,
     pub artifact: Option<String>,
@@ -126,17 +151,18 @@ pub struct StatusRow {
 pub fn status_rows(model: &Model, needed: &[bool]) -> Vec<StatusRow> {
     let p = model.pipeline;
     let records = RunRecord::load_all(&model.ws.runs());
+    let live = model.ws.lock_holder();
     let forced = vec![false; p.stages.len()];
     let mut rows = Vec::new();
     // Newest first: the latest record that mentions a key or stage wins.
     let last = |stage: &str, key: Option<&str>| {
-        records.iter().rev().flat_map(|r| r.jobs.iter()).find(|j| {
-            j.stage == stage
-                && key.is_none_or(|k| j.key.as_deref() == Some(k))
-                && matches!(
-                    j.state,
-                    JobState::Executed | JobState::Failed | JobState::Cached
-                )
+        records.iter().rev().find_map(|r| {
+            let j = r.jobs.iter().find(|j| {
+                j.stage == stage
+                    && key.is_none_or(|k| j.key.as_deref() == Some(k))
+                    && !matches!(j.state, JobState::Blocked)
+            })?;
+            Some(last_state(r, j, live))
         })
     };
     let last_wall = |stage: &str, key: Option<&str>| {
@@ -154,23 +180,20 @@ pub fn status_rows(model: &Model, needed: &[bool]) -> Vec<StatusRow> {
     for v in snapshot(model, needed, &forced) {
         let id = &p.stages[v.stage].id;
         let older = model.ws.has_any_artifact(id);
-        let fallback = |failed: bool| {
-            if failed {
-                "failed"
-            } else if older {
-                "stale"
-            } else {
-                "missing"
-            }
+        // A job without a usable artifact is what its last run left it as
+        // (running, interrupted, failed), else stale or missing.
+        let fallback = |last: Option<&'static str>| match last {
+            Some(s @ ("running" | "interrupted" | "failed")) => s,
+            _ if older => "stale",
+            _ => "missing",
         };
         if let Some(u) = v.unknown {
-            let failed = last(id, None).is_some_and(|j| j.state == JobState::Failed);
             rows.push(StatusRow {
                 stage: id.clone(),
                 item: None,
                 state: match u {
                     Unknown::Skipped => "skipped",
-                    _ => fallback(failed),
+                    _ => fallback(last(id, None)),
                 },
                 key: None,
                 artifact: None,
@@ -192,11 +215,11 @@ pub fn status_rows(model: &Model, needed: &[bool]) -> Vec<StatusRow> {
         }
         for (job, jv) in v.jobs {
             let key = job.key.clone();
-            let failed = last(id, Some(&key)).is_some_and(|j| j.state == JobState::Failed);
+            let last = last(id, Some(&key));
             let (state, artifact, note) = match jv {
                 JobView::Cached(prod) => ("cached", Some(prod.dir.display().to_string()), None),
-                JobView::NotCached => (fallback(failed), None, None),
-                JobView::Unusable(why) => (fallback(failed), None, Some(why)),
+                JobView::NotCached => (fallback(last), None, None),
+                JobView::Unusable(why) => (fallback(last), None, Some(why)),
             };
             rows.push(StatusRow {
                 stage: id.clone(),
@@ -239,10 +262,21 @@ pub fn print_status(rows: &[StatusRow]) {
     }
 }
 
+/// What `run --dry-run` found.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DryRun {
+    /// Jobs (or stages whose jobs are not known yet) that would run.
+    pub would_run: usize,
+    /// Stages that cannot be planned (a bad dataset, a missing executable):
+    /// the run would fail, so the dry run exits 2.
+    pub errors: usize,
+}
+
 /// `run --dry-run`: what would happen, stage by stage.
-pub fn print_dry_run(model: &Model, needed: &[bool], forced: &[bool]) -> usize {
+pub fn print_dry_run(model: &Model, needed: &[bool], forced: &[bool]) -> DryRun {
     let p = model.pipeline;
     let mut would_run = 0;
+    let mut errors = 0;
     for v in snapshot(model, needed, forced) {
         let id = &p.stages[v.stage].id;
         if let Some(u) = v.unknown {
@@ -251,8 +285,10 @@ pub fn print_dry_run(model: &Model, needed: &[bool], forced: &[bool]) -> usize {
                 Unknown::Waits(_) => "run",
                 Unknown::Error(_) => "error",
             };
-            if what == "run" {
-                would_run += 1;
+            match what {
+                "run" => would_run += 1,
+                "error" => errors += 1,
+                _ => {}
             }
             println!("{id:<16} {what:<10} {}", u.note());
             continue;
@@ -281,5 +317,5 @@ pub fn print_dry_run(model: &Model, needed: &[bool], forced: &[bool]) -> usize {
             }
         }
     }
-    would_run
+    DryRun { would_run, errors }
 }

@@ -62,8 +62,15 @@ impl Workspace {
         self.root.join("runs")
     }
 
-    /// Takes the workspace lock or says who holds it.
+    /// Takes the workspace lock or says who holds it ([`Locked`], which the
+    /// command line reports with its own exit code).
     pub fn lock(&self) -> anyhow::Result<WorkspaceLock> {
+        if self.root.exists() && !self.root.is_dir() {
+            return Err(anyhow!(
+                "workspace {} is a file, not a directory; pass --workspace DIR (a new or existing folder)",
+                self.root.display()
+            ));
+        }
         std::fs::create_dir_all(&self.root)
             .with_context(|| format!("cannot create workspace {}", self.root.display()))?;
         let path = self.root.join(".lock");
@@ -80,11 +87,15 @@ impl Workspace {
                 let mut holder = String::new();
                 let _ = file.read_to_string(&mut holder);
                 let holder = holder.trim();
-                return Err(anyhow!(
-                    "workspace {} is locked by another urbangs run (pid {}); wait for it to finish or stop it",
-                    self.root.display(),
-                    if holder.is_empty() { "unknown" } else { holder }
-                ));
+                return Err(Locked {
+                    workspace: self.root.clone(),
+                    holder: if holder.is_empty() {
+                        "unknown".into()
+                    } else {
+                        holder.to_owned()
+                    },
+                }
+                .into());
             }
             Err(fs4::TryLockError::Error(e)) => {
                 return Err(anyhow!("cannot lock {}: {e}", path.display()));
@@ -95,6 +106,41 @@ impl Workspace {
         write!(file, "{}", std::process::id())?;
         file.flush()?;
         Ok(WorkspaceLock { _file: file })
+    }
+
+    /// The pid of the `urbangs run` holding the workspace lock right now, if
+    /// any (`status` tells a live run from one that was killed by it).
+    pub fn lock_holder(&self) -> Option<u32> {
+        let mut file = OpenOptions::new()
+            .read(true)
+            .open(self.root.join(".lock"))
+            .ok()?;
+        match FileExt::try_lock_shared(&file) {
+            Ok(()) => None,
+            Err(_) => {
+                let mut holder = String::new();
+                file.read_to_string(&mut holder).ok()?;
+                holder.trim().parse().ok()
+            }
+        }
+    }
+
+    /// Removes the temporaries of run records a killed runner was writing
+    /// (`runs/*.json.tmp`; the record itself is renamed into place whole).
+    /// Returns how many were removed.
+    pub fn sweep_record_temporaries(&self) -> anyhow::Result<usize> {
+        let mut n = 0;
+        let Ok(entries) = std::fs::read_dir(self.runs()) else {
+            return Ok(0);
+        };
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().ends_with(".json.tmp") {
+                std::fs::remove_file(e.path())
+                    .with_context(|| format!("removing stale {}", e.path().display()))?;
+                n += 1;
+            }
+        }
+        Ok(n)
     }
 
     /// Removes output directories of runs that died (the lock guarantees
@@ -130,6 +176,27 @@ impl Workspace {
     }
 }
 
+/// Another run holds the workspace lock.
+#[derive(Debug)]
+pub struct Locked {
+    pub workspace: PathBuf,
+    /// Its pid, as the lock file says.
+    pub holder: String,
+}
+
+impl std::fmt::Display for Locked {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "workspace {} is locked by another urbangs run (pid {}); wait for it to finish or stop it",
+            self.workspace.display(),
+            self.holder
+        )
+    }
+}
+
+impl std::error::Error for Locked {}
+
 /// Released when dropped (or when the process dies).
 pub struct WorkspaceLock {
     _file: File,
@@ -137,13 +204,26 @@ pub struct WorkspaceLock {
 
 /// `20261213T011500Z042-4242` (time, milliseconds, pid): sortable and unique.
 pub fn new_run_id() -> String {
+    // Two runs of one process (batch entries that are all cached) can start
+    // within a millisecond; each takes a later millisecond than the last, so
+    // no record overwrites another.
+    static LAST_MS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let now = SystemTime::now()
         .duration_since(UNIX_EPOCH)
-        .unwrap_or_default();
+        .unwrap_or_default()
+        .as_millis() as u64;
+    let prev = LAST_MS
+        .fetch_update(
+            std::sync::atomic::Ordering::SeqCst,
+            std::sync::atomic::Ordering::SeqCst,
+            |last| Some(now.max(last + 1)),
+        )
+        .expect("the update always succeeds");
+    let ms = now.max(prev + 1);
     format!(
         "{}{:03}-{}",
-        utc_stamp(now.as_secs()),
-        now.subsec_millis(),
+        utc_stamp(ms / 1000),
+        ms % 1000,
         std::process::id()
     )
 }
@@ -179,6 +259,15 @@ fn utc_stamp(secs: u64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn run_ids_of_one_process_are_unique_and_sorted() {
+        let ids: Vec<String> = (0..200).map(|_| new_run_id()).collect();
+        let mut sorted = ids.clone();
+        sorted.sort();
+        sorted.dedup();
+        assert_eq!(sorted, ids);
+    }
 
     #[test]
     fn stamps() {

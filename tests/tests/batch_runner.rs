@@ -375,7 +375,7 @@ fn dry_run_runs_nothing() {
     write(
         &env,
         "d.yaml",
-        "entries:\n  - name: one\n  - name: two\n    set: {b.value: 2}\n",
+        "entries:\n  - name: one\n  - name: two\n    set: {b.value: '2'}\n",
     );
     let r = batch(&env, "d.yaml", &["--dry-run"]);
     r.assert_ok();
@@ -385,4 +385,20 @@ fn dry_run_runs_nothing() {
         r.stdout
     );
     assert!(!env.ws().join("runs").exists());
+
+    // An entry that cannot run makes the dry run fail, naming it.
+    write(
+        &env,
+        "bad.yaml",
+        "entries:\n  - name: fine\n  - name: broken\n    set: {a.sleep_ms: -1}\n",
+    );
+    let r = batch(&env, "bad.yaml", &["--dry-run"]);
+    assert_eq!(r.code, 2, "{}\n{}", r.stdout, r.stderr);
+    assert!(
+        r.stderr
+            .contains("1 entry cannot run as configured: broken"),
+        "{}",
+        r.stderr
+    );
+    assert!(r.stdout.contains("sleep_ms"), "{}", r.stdout);
 }

@@ -200,3 +200,63 @@ fn gc_keeps_what_the_latest_run_used() {
     let r = env.run(&["--set", "b.value=B2"]);
     assert!(r.assert_ok().executed().is_empty());
 }
+
+/// Flips one byte of `path` in place, keeping its size; with `keep_mtime`
+/// also its modification time (what the runner's cheap check looks at).
+fn flip_byte(path: &std::path::Path, keep_mtime: bool) {
+    let before = std::fs::metadata(path).unwrap().modified().unwrap();
+    let mut bytes = std::fs::read(path).unwrap();
+    bytes[0] ^= 0x20;
+    std::fs::write(path, &bytes).unwrap();
+    if keep_mtime {
+        let f = std::fs::File::options().write(true).open(path).unwrap();
+        f.set_modified(before).unwrap();
+    }
+}
+
+#[test]
+fn a_published_file_changed_after_the_fact_is_an_error_not_a_cache_hit() {
+    let env = Env::new(CHAIN);
+    env.run(&[]).assert_ok();
+    let a = env.artifacts("a").pop().unwrap();
+    flip_byte(&a.join("out.txt"), false);
+
+    // The runner sees the file is newer than the manifest, re-hashes it and
+    // refuses, naming the file and the way out; nothing downstream runs.
+    let r = env.run(&[]);
+    assert_eq!(r.code, 1, "{}\n{}", r.stdout, r.stderr);
+    assert_eq!(r.failed(), sorted(&["a"]));
+    assert!(r.executed().is_empty(), "{:?}", r.executed());
+    let msg = r.job("a")["error"].as_str().unwrap().to_owned();
+    assert!(
+        msg.contains("'out.txt'") && msg.contains("--force a"),
+        "{msg}"
+    );
+    assert_eq!(env.sub("status", &[]).code, 0);
+
+    // Forcing the producer recomputes the same content: downstream stays.
+    let r = env.run(&["--force", "a"]);
+    r.assert_ok();
+    assert_eq!(r.executed(), sorted(&["a"]));
+    assert_eq!(r.cached(), sorted(&["b", "c", "d"]));
+}
+
+#[test]
+fn a_stage_refuses_an_input_whose_bytes_no_longer_match_its_manifest() {
+    let env = Env::new(CHAIN);
+    env.run(&[]).assert_ok();
+    // Same size and mtime: only the stage's own re-hash can tell.
+    let a = env.artifacts("a").pop().unwrap();
+    flip_byte(&a.join("out.txt"), true);
+    let r = env.run(&["--force", "b"]);
+    assert_eq!(r.code, 1, "{}\n{}", r.stdout, r.stderr);
+    assert_eq!(r.failed(), sorted(&["b"]));
+    let log = std::fs::read_to_string(r.job("b")["log"].as_str().unwrap()).unwrap();
+    assert!(
+        log.contains("input 'in'")
+            && log.contains("out.txt")
+            && log.contains("blake3")
+            && log.contains("urbangs run --force a"),
+        "{log}"
+    );
+}

@@ -1,7 +1,8 @@
 //! Failures never become cache entries: missing outputs, failing stages
 //! (whose work directories survive so they resume), a runner killed with
 //! SIGKILL or stopped with SIGTERM, a second runner on a locked workspace,
-//! and stages whose executables are not built.
+//! and stages whose executables are not built. `urbangs status` tells a job
+//! that is running from one whose runner died.
 
 mod runner_common;
 
@@ -69,6 +70,44 @@ fn a_failed_stage_keeps_its_work_dir_and_resumes() {
     assert!(r.job("a")["wall_s"].as_f64().unwrap() >= 0.0);
 }
 
+/// `urbangs status --json`'s state of a (non-fan-out) stage.
+fn status_of(env: &Env, stage: &str) -> String {
+    let s = env.sub("status", &["--json"]);
+    s.assert_ok();
+    let rows: serde_json::Value = serde_json::from_str(&s.stdout).unwrap();
+    rows.as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["stage"] == stage)
+        .unwrap_or_else(|| panic!("no row for {stage}: {rows}"))["state"]
+        .as_str()
+        .unwrap()
+        .to_owned()
+}
+
+#[test]
+fn a_workspace_that_is_a_file_is_a_usage_error_not_a_lock() {
+    let env = Env::new("stages:\n  a: {run: teststage}\n");
+    let file = env.path("not-a-dir");
+    std::fs::write(&file, "user data").unwrap();
+    let out = env
+        .command()
+        .arg("run")
+        .arg(env.pipeline())
+        .arg("--workspace")
+        .arg(&file)
+        .output()
+        .unwrap();
+    let r = env.finish(out);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(
+        r.stderr.contains("is a file, not a directory"),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "user data");
+}
+
 const SLOW: &str = "stages:\n  a: {run: teststage, params: {started: '@/started', wait_for: '@/release', sleep_ms: 100}}\n  b: {run: teststage, inputs: {in: a}}\n";
 
 #[test]
@@ -91,6 +130,11 @@ fn kill_9_of_the_runner_mid_stage_then_rerun_completes() {
         wait_gone(stage_pid, Duration::from_secs(10)),
         "the stage process outlived its runner"
     );
+    // The record still says "running"; nobody holds the lock any more.
+    assert_eq!(status_of(&env, "a"), "interrupted");
+    // A killed runner can leave a half-written record temporary behind.
+    let stray = env.ws().join("runs/20260101T000000Z000-1.json.tmp");
+    std::fs::write(&stray, "").unwrap();
     assert!(env.artifacts("a").iter().all(|p| {
         p.file_name()
             .unwrap()
@@ -109,6 +153,7 @@ fn kill_9_of_the_runner_mid_stage_then_rerun_completes() {
     );
     assert_eq!(env.artifacts("a").len(), 1, "{:?}", env.artifacts("a"));
     assert!(env.partials().is_empty(), "{:?}", env.partials());
+    assert!(!stray.exists(), "the stray record temporary was left");
     // The killed attempt's work dir was reused: this is attempt 2.
     assert!(env.output_of("b").contains("value=x"));
     let art = r.job("a")["artifact"].as_str().unwrap().to_owned();
@@ -141,7 +186,9 @@ fn sigterm_stops_the_stage_and_publishes_nothing() {
     assert!(wait_gone(stage_pid, Duration::from_secs(5)));
     assert_eq!(r.record.as_ref().unwrap()["status"], "interrupted");
     assert_eq!(r.job("a")["error"], "interrupted");
+    assert_eq!(r.job("a")["state"], "interrupted");
     assert!(env.artifacts("a").is_empty(), "{:?}", env.artifacts("a"));
+    assert_eq!(status_of(&env, "a"), "interrupted");
 
     std::fs::write(env.path("release"), "go").unwrap();
     let r = env.run(&[]);
@@ -158,6 +205,7 @@ fn a_second_run_on_a_locked_workspace_fails_naming_the_holder() {
         .spawn()
         .unwrap();
     wait_for_file(&env.path("started"), Duration::from_secs(30));
+    assert_eq!(status_of(&env, "a"), "running");
     let second = env.run(&[]);
     assert_eq!(second.code, 3, "{}", second.stderr);
     assert!(

@@ -122,6 +122,43 @@ fn unknown_params_inputs_and_overrides() {
 }
 
 #[test]
+fn bad_values_are_refused_up_front_naming_the_key() {
+    // The stage itself judges the value (`--check-params`) before anything
+    // runs, and its message names the parameter.
+    expect_error(
+        "stages:\n  a: {run: teststage}\n",
+        &["--set", "a.sleep_ms=-5"],
+        "parameter 'sleep_ms' = -5: invalid value: integer `-5`, expected u64",
+    );
+    expect_error(
+        "stages:\n  a: {run: teststage}\n",
+        &["--set", "a.sleep_ms=.nan"],
+        "a.sleep_ms = .nan is not a finite number",
+    );
+    expect_error(
+        "stages:\n  a: {run: teststage, params: {sleep_ms: .inf}}\n",
+        &[],
+        "stages.a.params.sleep_ms = .inf is not a finite number",
+    );
+}
+
+#[test]
+fn a_dry_run_that_finds_an_unusable_dataset_exits_2() {
+    let env = Env::new(
+        "dataset: {path: '@/no-such-dataset'}\nstages:\n  a: {run: teststage, inputs: {dataset: $dataset}}\n",
+    );
+    let r = env.run(&["--dry-run"]);
+    assert_eq!(r.code, 2, "{}\n{}", r.stdout, r.stderr);
+    assert!(r.stdout.contains("error"), "{}", r.stdout);
+    assert!(
+        r.stderr.contains("cannot run as configured"),
+        "{}",
+        r.stderr
+    );
+    assert!(r.record.is_none());
+}
+
+#[test]
 fn missing_pipeline_file_and_bad_flags() {
     let env = Env::new("stages:\n  a: {run: teststage}\n");
     std::fs::remove_file(env.pipeline()).unwrap();
