@@ -2,9 +2,9 @@
 """The trainer benchmark table (see train_bench.sh).
 
 Usage: train_table.py WHICH MODEL_DIR METRICS_DIR
-From the coarse model artifact's train_stats.json (wall time, iterations/s,
-peak RSS, #Gaussians) and the metrics stage's metrics.json (held-out
-PSNR/SSIM/LPIPS per view and mean).
+From the coarse model artifact's train_stats.json (#Gaussians, views) and
+timings.json (wall time, iterations/s, peak RSS), and the metrics stage's
+metrics.json (held-out PSNR/SSIM/LPIPS per view and mean).
 """
 import json
 import sys
@@ -18,6 +18,7 @@ def fmt(v, digits=2):
 def main():
     which, model, metrics = sys.argv[1:4]
     stats = json.loads((Path(model) / "train_stats.json").read_text())
+    timings = json.loads((Path(model) / "timings.json").read_text())
     m = json.loads((Path(metrics) / "metrics.json").read_text())
     print(f"### Trainer benchmark: {which}\n")
     print("| view | PSNR (dB) | SSIM | LPIPS |")
@@ -25,7 +26,7 @@ def main():
     for v in m["views"]:
         print(f"| {v['name']} | {fmt(v['psnr'])} | {fmt(v['ssim'], 3)} | {fmt(v['lpips'], 3)} |")
     print(f"| **mean** | **{fmt(m['psnr'])}** | **{fmt(m['ssim'], 3)}** | **{fmt(m['lpips'], 3)}** |\n")
-    rss = stats.get("peak_rss_bytes")
+    rss = timings.get("peak_rss_bytes")
     print("| iterations | train views | #Gaussians | wall (min) | it/s | peak RSS (GB) |")
     print("| --- | --- | --- | --- | --- | --- |")
     print(
@@ -33,8 +34,8 @@ def main():
             stats["iterations"],
             stats["train_views"],
             stats["final_gaussians"],
-            fmt(stats["wall_time_s"] / 60, 1),
-            fmt(stats["iterations_per_s"], 1),
+            fmt(timings["wall_time_s"] / 60, 1),
+            fmt(timings["iterations_per_s"], 1),
             fmt(rss / 1e9 if rss else None, 2),
         )
     )

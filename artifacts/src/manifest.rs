@@ -5,6 +5,12 @@
 //! every file it lists has the listed size and hash. Stages write the
 //! manifest last ([`ArtifactWriter::finish`]); readers check kind and schema
 //! version before touching anything else ([`Manifest::read_expecting`]).
+//!
+//! A file can be marked *volatile*: it is listed and hashed like any other
+//! (so corruption is still detected), but it is left out of the artifact's
+//! content hash. Timings, peak memory and the run a report was made in are
+//! volatile; everything else an engine computes must be byte-identical across
+//! identical runs, or downstream stages would rerun for nothing.
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -74,6 +80,9 @@ pub struct FileEntry {
     pub path: String,
     pub size: u64,
     pub blake3: String,
+    /// Not part of the content hash (timings and other run-dependent values).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub volatile: bool,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -235,16 +244,18 @@ fn scan_into(root: &Path, dir: &Path, out: &mut Vec<FileEntry>) -> Result<(), Ma
                 blake3: hash_file(&path)?,
                 path: rel,
                 size,
+                volatile: false,
             });
         }
     }
     Ok(())
 }
 
-/// blake3 over a file list: the artifact's content identity.
+/// blake3 over a file list, volatile files left out: the artifact's content
+/// identity.
 pub fn content_hash(files: &[FileEntry]) -> String {
     let mut h = blake3::Hasher::new();
-    for f in files {
+    for f in files.iter().filter(|f| !f.volatile) {
         h.update(f.path.as_bytes());
         h.update(&[0]);
         h.update(&f.size.to_le_bytes());
@@ -280,6 +291,8 @@ pub struct ArtifactWriter {
     pub kind: String,
     pub schema_version: u32,
     pub lists: BTreeMap<String, Vec<Value>>,
+    /// Relative paths of the files to mark volatile.
+    pub volatile: Vec<String>,
 }
 
 impl ArtifactWriter {
@@ -289,6 +302,7 @@ impl ArtifactWriter {
             kind: kind.to_owned(),
             schema_version,
             lists: BTreeMap::new(),
+            volatile: Vec::new(),
         }
     }
 
@@ -299,7 +313,10 @@ impl ArtifactWriter {
         inputs: BTreeMap<String, Vec<String>>,
         params: Value,
     ) -> Result<Manifest, ManifestError> {
-        let files = scan_files(&self.dir)?;
+        let mut files = scan_files(&self.dir)?;
+        for f in &mut files {
+            f.volatile = self.volatile.contains(&f.path);
+        }
         let manifest = Manifest {
             kind: self.kind,
             schema_version: self.schema_version,
@@ -367,6 +384,40 @@ mod tests {
         tampered.lists.get_mut("blocks").unwrap().pop();
         let e = tampered.verify(dir.path()).unwrap_err().to_string();
         assert!(e.contains("content_hash"), "{e}");
+    }
+
+    #[test]
+    fn volatile_files_are_verified_but_not_part_of_the_content_hash() {
+        let write = |timing: &[u8]| {
+            let dir = tempfile::tempdir().unwrap();
+            fs::write(dir.path().join("model.bin"), b"weights").unwrap();
+            fs::write(dir.path().join("timings.json"), timing).unwrap();
+            let mut w = ArtifactWriter::new(dir.path(), "model", 1);
+            w.volatile.push("timings.json".into());
+            let m = w
+                .finish(producer(), None, BTreeMap::new(), Value::Null)
+                .unwrap();
+            (dir, m)
+        };
+        let (a_dir, a) = write(b"{\"wall_s\": 1.5}");
+        let (_b_dir, b) = write(b"{\"wall_s\": 2.25}");
+        assert_eq!(a.content_hash, b.content_hash);
+        assert!(
+            a.files
+                .iter()
+                .any(|f| f.path == "timings.json" && f.volatile)
+        );
+        assert!(a.files.iter().any(|f| f.path == "model.bin" && !f.volatile));
+
+        // A volatile file is still checked: corruption is not trusted.
+        fs::write(a_dir.path().join("timings.json"), b"{\"wall_s\": 9.99}").unwrap();
+        let e = a.verify(a_dir.path()).unwrap_err().to_string();
+        assert!(e.contains("timings.json"), "{e}");
+
+        // The marker round-trips, and manifests without it still read.
+        let text = fs::read_to_string(a_dir.path().join(MANIFEST_FILE)).unwrap();
+        assert_eq!(text.matches("\"volatile\": true").count(), 1, "{text}");
+        assert_eq!(Manifest::read(a_dir.path()).unwrap(), a);
     }
 
     #[test]

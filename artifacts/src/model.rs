@@ -91,7 +91,42 @@ pub fn read_model_info(dir: &Path) -> Result<ModelInfo, ModelError> {
     })
 }
 
-/// Reads a published model artifact (kind and schema checked).
+/// Refuses Gaussians with NaN or infinite parameters, naming the file and
+/// how many rows are bad: a renderer would drop or blacken them without a
+/// word, and every number computed from the model would be wrong.
+pub fn check_finite(g: &Gaussians, path: &Path) -> Result<(), ModelError> {
+    let bad = g.broken_rows();
+    if bad.is_empty() {
+        return Ok(());
+    }
+    let shown: Vec<String> = bad.iter().take(5).map(usize::to_string).collect();
+    Err(ModelError::Invalid {
+        path: path.to_path_buf(),
+        message: format!(
+            "{} of {} Gaussians have non-finite parameters (or a zero rotation), rows {}{}; \
+             the model is broken (did training diverge?), retrain it",
+            bad.len(),
+            g.len(),
+            shown.join(", "),
+            if bad.len() > shown.len() { ", ..." } else { "" }
+        ),
+    })
+}
+
+/// Refuses a model without Gaussians, for the stages that render, score or
+/// partition it (nothing to see is an error there, not a black picture).
+pub fn require_gaussians(g: &Gaussians, path: &Path) -> Result<(), ModelError> {
+    if g.is_empty() {
+        return Err(ModelError::Invalid {
+            path: path.to_path_buf(),
+            message: "the model has no Gaussians; there is nothing to render or score".into(),
+        });
+    }
+    Ok(())
+}
+
+/// Reads a published model artifact (kind and schema checked; every
+/// parameter finite).
 pub fn read_model(dir: &Path) -> Result<(Gaussians, ModelInfo), ModelError> {
     let info = read_model_info(dir)?;
     let path = dir.join(INFO_FILE);
@@ -113,23 +148,36 @@ pub fn read_model(dir: &Path) -> Result<(Gaussians, ModelInfo), ModelError> {
 
 /// Reads Gaussians from a model directory, a `gaussians.safetensors` file
 /// or an INRIA `.ply` (by extension) — what `urbangs render --model` takes.
+/// Every parameter is checked to be finite.
 pub fn load_any(path: &Path) -> Result<Gaussians, ModelError> {
     if path.is_dir() {
         return Ok(read_model(path)?.0);
     }
+    if !path.exists() {
+        return Err(ModelError::Invalid {
+            path: path.to_path_buf(),
+            message: "no such model: pass a model artifact directory, a gaussians.safetensors file or an INRIA .ply".into(),
+        });
+    }
     match path.extension().and_then(|e| e.to_str()) {
-        Some("ply") => Ok(crate::ply::read_ply(path)?),
+        Some("ply") => {
+            let g = crate::ply::read_ply(path)?;
+            check_finite(&g, path)?;
+            Ok(g)
+        }
         _ => read_gaussians(path),
     }
 }
 
-/// Reads a `gaussians.safetensors` file.
+/// Reads a `gaussians.safetensors` file (every parameter finite).
 pub fn read_gaussians(path: &Path) -> Result<Gaussians, ModelError> {
     let bytes = std::fs::read(path).map_err(|source| ModelError::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    decode_gaussians(&bytes, path)
+    let g = decode_gaussians(&bytes, path)?;
+    check_finite(&g, path)?;
+    Ok(g)
 }
 
 /// Safetensors bytes of `g`.

@@ -104,6 +104,11 @@ pub struct Alignment {
     pub missing_normal: Vec<String>,
     pub views: Vec<ViewRecord>,
     pub dropped: Vec<DroppedView>,
+    /// Set when the artifact holds no priors at all, saying why (a dataset
+    /// without prior maps): training then runs the self-supervised geometry
+    /// terms, and the artifact says so rather than failing the pipeline.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub absent: Option<String>,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PriorsError + '_ {
@@ -313,6 +318,7 @@ mod tests {
                 reason: DropReason::NoPrior,
                 message: DropReason::NoPrior.to_string(),
             }],
+            absent: None,
         };
         w.write_alignment(&a).unwrap();
         ArtifactWriter::new(dir.path(), KIND, SCHEMA_VERSION)
@@ -360,6 +366,7 @@ mod tests {
             missing_normal: vec![],
             views: vec![rec],
             dropped: vec![],
+            absent: None,
         };
         w.write_alignment(&a).unwrap();
         let p = Priors {

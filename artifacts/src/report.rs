@@ -106,6 +106,9 @@ pub struct Report {
     pub title: String,
     pub dataset: Option<String>,
     pub run: Option<RunSection>,
+    /// How the geometry terms were supervised (monocular priors on how many
+    /// views, or self-supervised), from the coarse stage's statistics.
+    pub geometry_supervision: Option<String>,
     /// `(after stage, #Gaussians)`, pipeline order.
     pub gaussians: Vec<(String, u64)>,
     pub metrics: Metrics,
@@ -221,6 +224,13 @@ pub fn render_html(r: &Report) -> String {
     }
     if !sub.is_empty() {
         let _ = writeln!(h, "<p class=\"sub\">{}</p>", sub.join(" · "));
+    }
+    if let Some(g) = &r.geometry_supervision {
+        let _ = writeln!(
+            h,
+            "<p id=\"geometry-supervision\">Geometry terms: {}</p>",
+            escape(g)
+        );
     }
 
     // Summary: headline numbers, the stages, the Gaussian counts.

@@ -37,7 +37,7 @@ use crate::manifest::{Manifest, ManifestError};
 use crate::npy::NpyError;
 
 pub const KIND: &str = "scene";
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 pub const INFO_FILE: &str = "scene.json";
 
 #[derive(Debug, thiserror::Error)]
@@ -168,15 +168,32 @@ pub struct GtGeometry {
     pub transform: [[f64; 4]; 4],
 }
 
-/// Where the scene came from.
+/// Where the scene came from, in terms that do not depend on where the
+/// dataset sits on this machine (so two imports of the same data are the
+/// same artifact); the absolute folder is in [`SOURCE_FILE`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DatasetInfo {
     pub kind: String,
-    pub root: String,
-    /// The COLMAP model folders used and why each was chosen.
+    /// A human label: the generator and its params for a synthetic dataset,
+    /// else the dataset folder's name.
+    pub label: String,
+    /// The COLMAP model folders used (relative to the dataset) and why each
+    /// was chosen.
     pub models: Vec<String>,
-    /// Monocular priors shipped with the dataset (`priors/`), if any.
+    /// Monocular priors shipped with the dataset, relative to the dataset
+    /// folder (`priors`), if any.
     pub priors_dir: Option<String>,
+}
+
+/// `source.json`: the absolute dataset folder the scene was imported from.
+/// Provenance for a hand-run `align-priors` that looks for the dataset's
+/// priors; volatile (not part of the content hash), since the same dataset
+/// in another place is the same scene.
+pub const SOURCE_FILE: &str = "source.json";
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SceneSource {
+    pub root: PathBuf,
 }
 
 /// `scene.json`.
@@ -244,6 +261,8 @@ impl Correspondences {
 pub struct Scene {
     pub dir: PathBuf,
     pub info: SceneInfo,
+    /// Where the dataset was on the importing machine, if recorded.
+    pub source: Option<SceneSource>,
     pub points: SparsePoints,
     pub obs: Correspondences,
 }
@@ -273,12 +292,23 @@ impl Scene {
                 "scene.json and the point/observation arrays disagree; rerun the import stage",
             ));
         }
+        let source = std::fs::read_to_string(dir.join(SOURCE_FILE))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok());
         Ok(Scene {
             dir: dir.to_owned(),
             info,
+            source,
             points,
             obs,
         })
+    }
+
+    /// The dataset's own priors folder on this machine, if the dataset
+    /// shipped one and its folder is known.
+    pub fn dataset_priors_dir(&self) -> Option<PathBuf> {
+        let rel = self.info.dataset.priors_dir.as_ref()?;
+        Some(self.source.as_ref()?.root.join(rel))
     }
 
     /// Writes `scene.json` and the arrays into `dir` (images and GT files
@@ -287,6 +317,11 @@ impl Scene {
         let path = dir.join(INFO_FILE);
         let text = serde_json::to_string_pretty(&self.info).expect("scene info serialises");
         std::fs::write(&path, text).map_err(|e| SceneError::io(&path, e))?;
+        if let Some(source) = &self.source {
+            let path = dir.join(SOURCE_FILE);
+            let text = serde_json::to_string_pretty(source).expect("scene source serialises");
+            std::fs::write(&path, text).map_err(|e| SceneError::io(&path, e))?;
+        }
         arrays::write_points(dir, &self.points)?;
         arrays::write_correspondences(dir, &self.obs)
     }

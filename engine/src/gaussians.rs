@@ -102,6 +102,25 @@ impl Gaussians {
         Ok(())
     }
 
+    /// Indices of the Gaussians with a NaN or infinite parameter (a zero
+    /// quaternion counts too: it has no rotation). Renderers would cull them
+    /// silently, so readers refuse models that have any.
+    pub fn broken_rows(&self) -> Vec<usize> {
+        let k3 = self.coeffs() * 3;
+        let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+        (0..self.len())
+            .filter(|&i| {
+                let q = &self.quats[4 * i..4 * i + 4];
+                !(finite(&self.means[3 * i..3 * i + 3])
+                    && finite(&self.log_scales[3 * i..3 * i + 3])
+                    && finite(q)
+                    && q.iter().any(|&x| x != 0.0)
+                    && self.opacity_logits[i].is_finite()
+                    && finite(&self.sh[k3 * i..k3 * (i + 1)]))
+            })
+            .collect()
+    }
+
     /// Keeps only the Gaussians whose `keep` flag is set, preserving order.
     pub fn retain(&mut self, keep: &[bool]) {
         assert_eq!(keep.len(), self.len());
@@ -207,6 +226,19 @@ mod tests {
         assert_eq!(g, picked);
         assert!(g.validate().is_ok());
         assert_eq!(g.mean(1), [2.0; 3]);
+    }
+
+    #[test]
+    fn broken_rows_names_non_finite_and_rotationless_gaussians() {
+        let mut g = three();
+        assert!(g.broken_rows().is_empty());
+        g.means[3] = f32::NAN;
+        let last = g.sh.len() - 1;
+        g.sh[last] = f32::INFINITY;
+        assert_eq!(g.broken_rows(), vec![1, 2]);
+        let mut g = three();
+        g.quats[..4].fill(0.0);
+        assert_eq!(g.broken_rows(), vec![0]);
     }
 
     #[test]

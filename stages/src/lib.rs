@@ -6,8 +6,14 @@
 //! the defaults (`--describe` prints them as JSON, which is how the runner
 //! validates param keys in `pipeline.yaml`), and the canonical params that
 //! go into cache keys. [`stage_main`] does the rest: reads the spec or the
-//! flags, sets up progress events, runs the stage, writes the manifest, and
-//! — when run by hand — publishes the output directory atomically.
+//! flags, verifies the input artifacts against their manifests, sets up
+//! progress events, runs the stage, writes the manifest, and — when run by
+//! hand — publishes the output directory atomically.
+//!
+//! A hand-run stage never deletes what it did not make: `--out` must be
+//! absent, empty, or an earlier output of the same stage (its manifest says
+//! so); anything else needs `--force`, and an `--out` that is, contains or
+//! lies inside one of the stage's inputs is refused even then.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -18,7 +24,7 @@ use clap::{Arg, ArgAction, ArgMatches, Args, Command, FromArgMatches};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use serde_json::Value;
-use urbangs_artifacts::manifest::{ArtifactWriter, Producer};
+use urbangs_artifacts::manifest::{ArtifactWriter, MANIFEST_FILE, Manifest, Producer};
 use urbangs_artifacts::protocol::{EventSink, FanoutItem, InputRef, StageSpec};
 
 pub mod images;
@@ -45,6 +51,14 @@ pub trait Stage {
     const OUTPUTS: &'static [&'static str] = &[];
     type Params: Args + FromArgMatches + Serialize + DeserializeOwned + Clone;
 
+    /// Refuses parameter values the stage cannot honour (out of range,
+    /// contradictory), before any input is read. The runner asks every
+    /// stage this up front (`--check-params`), so a bad value fails the
+    /// whole run at once instead of hours into it.
+    fn validate(_params: &Self::Params) -> anyhow::Result<()> {
+        Ok(())
+    }
+
     fn run(ctx: &mut StageContext, params: &Self::Params) -> anyhow::Result<()>;
 }
 
@@ -55,9 +69,32 @@ pub struct StageContext {
     pub events: EventSink,
     /// Fan-out lists to publish in the manifest (`foreach: <stage>.<list>`).
     pub lists: BTreeMap<String, Vec<Value>>,
+    /// Output files (relative paths) left out of the content hash.
+    volatile: Vec<String>,
 }
 
+/// Where a stage's run-dependent values (wall times, peak memory) go: a
+/// volatile file, so an identical rerun publishes an identical artifact.
+pub const TIMINGS_FILE: &str = "timings.json";
+
 impl StageContext {
+    /// Marks an output file (relative to the output directory) as volatile:
+    /// verified, but not part of the artifact's content hash.
+    pub fn mark_volatile(&mut self, rel: &str) {
+        if !self.volatile.iter().any(|v| v == rel) {
+            self.volatile.push(rel.to_owned());
+        }
+    }
+
+    /// Writes [`TIMINGS_FILE`] and marks it volatile.
+    pub fn write_timings(&mut self, timings: &Value) -> anyhow::Result<()> {
+        let path = self.out_dir().join(TIMINGS_FILE);
+        std::fs::write(&path, serde_json::to_string_pretty(timings)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        self.mark_volatile(TIMINGS_FILE);
+        Ok(())
+    }
+
     pub fn out_dir(&self) -> &Path {
         &self.spec.out_dir
     }
@@ -132,6 +169,12 @@ fn command<S: Stage>() -> Command {
                 .help("Print the stage's inputs and parameter defaults as JSON and exit"),
         )
         .arg(
+            Arg::new("check-params")
+                .long("check-params")
+                .value_name("JSON")
+                .help("Check parameters (a JSON object over the defaults) and exit: 0 if the stage accepts them, 2 with the reason if not"),
+        )
+        .arg(
             Arg::new("out")
                 .long("out")
                 .value_name("DIR")
@@ -142,6 +185,12 @@ fn command<S: Stage>() -> Command {
                 .long("work-dir")
                 .value_name("DIR")
                 .help("Directory for resumable state (default: <out>.work)"),
+        )
+        .arg(
+            Arg::new("force")
+                .long("force")
+                .action(ArgAction::SetTrue)
+                .help("Replace an --out that is not an earlier output of this stage"),
         );
     for input in S::INPUTS {
         cmd = cmd.arg(
@@ -183,7 +232,17 @@ pub fn resolve_params<S: Stage>(given: &Value) -> anyhow::Result<S::Params> {
     } else if !given.is_null() {
         bail!("parameters of stage {} must be a mapping", S::NAME);
     }
-    serde_json::from_value(merged).with_context(|| format!("parameters of stage {}", S::NAME))
+    serde_path_to_error::deserialize(merged).map_err(|e| {
+        let key = e.path().to_string();
+        let value = given
+            .get(&key)
+            .map_or_else(String::new, |v| format!(" = {v}"));
+        anyhow!(
+            "stage {} parameter '{key}'{value}: {}",
+            S::NAME,
+            e.into_inner()
+        )
+    })
 }
 
 fn describe<S: Stage>() -> anyhow::Result<Value> {
@@ -224,6 +283,9 @@ fn spec_from_flags<S: Stage>(m: &ArgMatches) -> anyhow::Result<(StageSpec, PathB
         }
     }
     let params = S::Params::from_arg_matches(m)?;
+    S::validate(&params)?;
+    let params = serde_json::to_value(params)?;
+    check_hand_out::<S>(&out, &inputs, &params, m.get_flag("force"))?;
     let staging = staging_dir(&out)?;
     let work_dir = m
         .get_one::<String>("work-dir")
@@ -234,7 +296,7 @@ fn spec_from_flags<S: Stage>(m: &ArgMatches) -> anyhow::Result<(StageSpec, PathB
         run: S::NAME.to_owned(),
         inputs,
         input_hashes: BTreeMap::new(),
-        params: serde_json::to_value(params)?,
+        params,
         item: None,
         out_dir: staging,
         work_dir,
@@ -245,6 +307,144 @@ fn spec_from_flags<S: Stage>(m: &ArgMatches) -> anyhow::Result<(StageSpec, PathB
         run_record: None,
     };
     Ok((spec, out))
+}
+
+/// Refuses a hand-run `--out` whose replacement could lose data the tool did
+/// not make: one that is, contains or lies inside an input (always), or a
+/// non-empty path that is not an earlier output of this stage (unless
+/// `force`).
+fn check_hand_out<S: Stage>(
+    out: &Path,
+    inputs: &BTreeMap<String, InputRef>,
+    params: &Value,
+    force: bool,
+) -> anyhow::Result<()> {
+    let out_abs = absolute_path(out)?;
+    let mut guarded: Vec<(String, PathBuf)> = Vec::new();
+    for (name, r) in inputs {
+        let paths = match r {
+            InputRef::One(p) => std::slice::from_ref(p),
+            InputRef::Many(v) => v.as_slice(),
+        };
+        guarded.extend(paths.iter().map(|p| (format!("--{name}"), p.clone())));
+    }
+    // Path-valued params (masks, prior folders, weights) are inputs too; any
+    // string param naming an existing path is guarded, so a new param
+    // cannot forget to declare itself.
+    if let Value::Object(map) = params {
+        for (k, v) in map {
+            if let Some(s) = v.as_str().filter(|s| !s.is_empty())
+                && Path::new(s).exists()
+            {
+                guarded.push((format!("--{}", k.replace('_', "-")), PathBuf::from(s)));
+            }
+        }
+    }
+    for (flag, p) in &guarded {
+        let p_abs = absolute_path(p)?;
+        let clash = if out_abs == p_abs {
+            Some("is")
+        } else if out_abs.starts_with(&p_abs) {
+            Some("lies inside")
+        } else if p_abs.starts_with(&out_abs) {
+            Some("contains")
+        } else {
+            None
+        };
+        if let Some(how) = clash {
+            bail!(
+                "--out {} {how} the input {flag} {}: writing there would destroy it; choose another --out",
+                out.display(),
+                p.display()
+            );
+        }
+    }
+    if force {
+        return Ok(());
+    }
+    let meta = match std::fs::symlink_metadata(out) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(e).with_context(|| format!("--out {}", out.display())),
+    };
+    if !meta.is_dir() {
+        bail!(
+            "--out {} exists and is not a directory; remove it or pass --force to replace it",
+            out.display()
+        );
+    }
+    let empty = std::fs::read_dir(out)
+        .with_context(|| format!("reading --out {}", out.display()))?
+        .next()
+        .is_none();
+    if empty {
+        return Ok(());
+    }
+    let exe = format!("urbangs-{}", S::NAME);
+    match Manifest::read(out) {
+        Ok(m) if m.producer.executable == exe => Ok(()),
+        Ok(m) => bail!(
+            "--out {} holds an artifact of {}, not of {exe}; choose another --out or pass --force to replace it",
+            out.display(),
+            m.producer.executable
+        ),
+        Err(_) => bail!(
+            "--out {} is not empty and has no {MANIFEST_FILE} of {exe}, so it is not an earlier output of this stage; \
+             choose another --out or pass --force to replace it (its contents would be deleted)",
+            out.display()
+        ),
+    }
+}
+
+/// `p` made absolute and resolved through symlinks as far as it exists, so
+/// two spellings of one place compare equal.
+fn absolute_path(p: &Path) -> anyhow::Result<PathBuf> {
+    let abs = std::path::absolute(p).with_context(|| format!("resolving {}", p.display()))?;
+    let mut existing = abs.as_path();
+    let mut rest = Vec::new();
+    loop {
+        if let Ok(c) = existing.canonicalize() {
+            let mut out = c;
+            out.extend(rest.iter().rev());
+            return Ok(out);
+        }
+        match (existing.parent(), existing.file_name()) {
+            (Some(parent), Some(name)) => {
+                rest.push(name.to_owned());
+                existing = parent;
+            }
+            _ => return Ok(abs),
+        }
+    }
+}
+
+/// Re-hashes every input artifact against its manifest before the stage
+/// reads it: a published file changed after the fact (a flipped byte, a
+/// hand edit) is an error that names the file and the producing stage, never
+/// a silently different result. Inputs without a manifest (a dataset folder)
+/// are not artifacts and are read as they are.
+fn verify_inputs(spec: &StageSpec) -> anyhow::Result<()> {
+    for (name, r) in &spec.inputs {
+        let paths = match r {
+            InputRef::One(p) => std::slice::from_ref(p),
+            InputRef::Many(v) => v.as_slice(),
+        };
+        for dir in paths {
+            if !dir.join(MANIFEST_FILE).is_file() {
+                continue;
+            }
+            let m = Manifest::read(dir)?;
+            m.verify(dir).map_err(|e| {
+                anyhow!(
+                    "input '{name}': {e}; rerun the stage that produced it \
+                     (`urbangs run --force {}`, or rerun `urbangs {}` by hand)",
+                    m.producer.stage,
+                    m.producer.executable.trim_start_matches("urbangs-")
+                )
+            })?;
+        }
+    }
+    Ok(())
 }
 
 /// A fresh temporary directory next to `out`, so the final rename stays on
@@ -266,8 +466,17 @@ fn staging_dir(out: &Path) -> anyhow::Result<PathBuf> {
     Ok(staging)
 }
 
+/// `--check-params`: the parameters resolve over the defaults and pass the
+/// stage's [`Stage::validate`].
+fn check_params<S: Stage>(json: &str) -> anyhow::Result<()> {
+    let given: Value = serde_json::from_str(json).context("--check-params takes a JSON object")?;
+    S::validate(&resolve_params::<S>(&given)?)
+}
+
 fn run_spec<S: Stage>(spec: StageSpec) -> anyhow::Result<()> {
     let params = resolve_params::<S>(&spec.params)?;
+    S::validate(&params)?;
+    verify_inputs(&spec)?;
     std::fs::create_dir_all(&spec.out_dir)
         .with_context(|| format!("creating {}", spec.out_dir.display()))?;
     std::fs::create_dir_all(&spec.work_dir)
@@ -279,6 +488,7 @@ fn run_spec<S: Stage>(spec: StageSpec) -> anyhow::Result<()> {
         spec,
         events,
         lists: BTreeMap::new(),
+        volatile: Vec::new(),
     };
     S::run(&mut ctx, &params)?;
     let missing: Vec<&str> = S::OUTPUTS
@@ -295,6 +505,7 @@ fn run_spec<S: Stage>(spec: StageSpec) -> anyhow::Result<()> {
     }
     let mut writer = ArtifactWriter::new(&ctx.spec.out_dir, S::OUTPUT_KIND, S::OUTPUT_SCHEMA);
     writer.lists = std::mem::take(&mut ctx.lists);
+    writer.volatile = std::mem::take(&mut ctx.volatile);
     writer.finish(
         Producer {
             stage: ctx.spec.stage.clone(),
@@ -336,6 +547,15 @@ pub fn stage_main<S: Stage>() -> ExitCode {
             }
         };
     }
+    if let Some(json) = m.get_one::<String>("check-params") {
+        return match check_params::<S>(json) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("{e:#}");
+                ExitCode::from(2)
+            }
+        };
+    }
     let result = if let Some(spec_path) = m.get_one::<String>("spec") {
         StageSpec::read(Path::new(spec_path))
             .map_err(|e| anyhow!(e))
@@ -365,11 +585,16 @@ pub fn stage_main<S: Stage>() -> ExitCode {
     }
 }
 
-/// Moves a finished staging directory into place, replacing an older output.
+/// Moves a finished staging directory into place, replacing what
+/// [`check_hand_out`] allowed to be replaced (an empty directory, an earlier
+/// output of the stage, or anything under `--force`).
 fn publish(staging: &Path, out: &Path) -> anyhow::Result<()> {
-    if out.exists() {
-        std::fs::remove_dir_all(out)
-            .with_context(|| format!("replacing the old {}", out.display()))?;
+    match std::fs::symlink_metadata(out) {
+        Ok(m) if m.is_dir() => std::fs::remove_dir_all(out)
+            .with_context(|| format!("replacing the old {}", out.display()))?,
+        Ok(_) => std::fs::remove_file(out)
+            .with_context(|| format!("replacing the old {}", out.display()))?,
+        Err(_) => {}
     }
     std::fs::rename(staging, out)
         .with_context(|| format!("publishing {} to {}", staging.display(), out.display()))

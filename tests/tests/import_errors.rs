@@ -242,12 +242,15 @@ fn split_list_with_unknown_names_is_refused() {
 fn stage_binary_exits_non_zero_with_the_message() {
     let (tmp, _) = colmap_dataset(2);
     fs::remove_file(tmp.path().join("images/view_00001.png")).unwrap();
+    // The output goes beside the dataset: inside it would be refused.
+    let outside = tempfile::tempdir().unwrap();
+    let out = outside.path().join("out");
     let run = |args: &[&str]| {
         std::process::Command::new(urbangs_tests::stage_bin("urbangs-colmap-import"))
             .arg("--dataset")
             .arg(tmp.path())
             .arg("--out")
-            .arg(tmp.path().join("out"))
+            .arg(&out)
             .args(args)
             .output()
             .unwrap()
@@ -259,7 +262,7 @@ fn stage_binary_exits_non_zero_with_the_message() {
         err.contains("1 of 2 images listed in the model are missing") && !err.contains("panicked"),
         "{err}"
     );
-    assert!(!tmp.path().join("out").exists());
+    assert!(!out.exists());
     let o = run(&["--kind", "nerf"]);
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("unknown dataset kind 'nerf'"));

@@ -107,13 +107,8 @@ fn mill19_layout_of_the_synthetic_city_imports_with_zero_loss() {
         .find(|v| v.name == "view_00003.png")
         .unwrap();
     assert_eq!(v3.gt_depth.as_deref(), Some("gt/depth/view_00003.npy"));
-    assert!(
-        info.dataset
-            .priors_dir
-            .as_deref()
-            .unwrap()
-            .ends_with("priors")
-    );
+    assert_eq!(info.dataset.priors_dir.as_deref(), Some("priors"));
+    assert!(scene.dataset_priors_dir().unwrap().is_dir());
 }
 
 /// A dataset whose single camera has lens distortion; keypoints are the

@@ -78,18 +78,36 @@ fn trains_writes_outputs_and_resumes_bit_identically() {
     let stats: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(a.join("train_stats.json")).unwrap())
             .unwrap();
-    for key in [
-        "wall_time_s",
-        "iterations_per_s",
-        "peak_rss_bytes",
-        "final_gaussians",
-        "test_psnr",
-    ] {
+    for key in ["final_gaussians", "test_psnr"] {
         assert!(
             stats[key].is_number(),
             "train_stats.json lacks {key}: {stats}"
         );
     }
+    // Run-dependent values live in the volatile timings file, outside the
+    // artifact's content hash.
+    let timings: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("timings.json")).unwrap()).unwrap();
+    for key in ["wall_time_s", "iterations_per_s", "peak_rss_bytes"] {
+        assert!(
+            timings[key].is_number(),
+            "timings.json lacks {key}: {timings}"
+        );
+        assert!(
+            stats.get(key).is_none(),
+            "{key} is in the hashed train_stats.json"
+        );
+    }
+    let manifest = urbangs_artifacts::manifest::Manifest::read(&a).unwrap();
+    let entry = |p: &str| {
+        manifest
+            .files
+            .iter()
+            .find(|f| f.path == p)
+            .unwrap()
+            .volatile
+    };
+    assert!(entry("timings.json") && !entry("train_stats.json"));
     assert!(!stats["loss_curves"].as_array().unwrap().is_empty());
 
     let reference = std::fs::read(a.join("gaussians.safetensors")).unwrap();
@@ -104,8 +122,12 @@ fn trains_writes_outputs_and_resumes_bit_identically() {
         assert!(!b.exists(), "an aborted run publishes nothing");
         let ckpt = tmp.path().join(format!("b{abort}.work/checkpoint.bin"));
         assert!(ckpt.is_file(), "no checkpoint after aborting at {abort}");
+        // What a kill in the middle of a checkpoint write leaves behind.
+        let torn = ckpt.with_extension("tmp");
+        std::fs::write(&torn, b"torn").unwrap();
         let resumed = train_cmd(&scene, &b).output().unwrap();
         assert!(resumed.status.success());
+        assert!(!torn.exists(), "the torn checkpoint temporary was left");
         let log = String::from_utf8_lossy(&resumed.stderr);
         let from = abort / 5 * 5;
         assert!(

@@ -230,6 +230,11 @@ pub fn build(
         missing_normal: Vec::new(),
         views: Vec::new(),
         dropped: Vec::new(),
+        absent: (opts.depth_dir.is_none() && opts.normal_dir.is_none()).then(|| {
+            "no prior maps: the dataset has no priors/depth or priors/normal folder and none was given \
+             (--depth-dir, --normal-dir); training runs the self-supervised geometry terms only"
+                .to_owned()
+        }),
     };
     for (v, (rec, dropped, has_normal_file)) in results.into_iter().enumerate() {
         let name = &scene.views()[v].name;

@@ -25,8 +25,8 @@ use super::dataset::{
     resolve_layout,
 };
 use super::{
-    Correspondences, DatasetInfo, GtGeometry, Scene, SceneError, SceneInfo, SparsePoints, Split,
-    View, to_f32,
+    Correspondences, DatasetInfo, GtGeometry, Scene, SceneError, SceneInfo, SceneSource,
+    SparsePoints, Split, View, to_f32,
 };
 use crate::colmap::select::select_model;
 use crate::colmap::{self, CameraModel, Model, read_model};
@@ -776,16 +776,24 @@ pub fn import_scene(
         points.len(),
         obs.len()
     ));
+    let root_abs = std::path::absolute(root).unwrap_or_else(|_| root.to_owned());
+    let relative = |s: &str| s.replace(&format!("{}/", root_abs.display()), "");
     let info = SceneInfo {
         dataset: DatasetInfo {
             kind: opts.kind.name().into(),
-            root: absolute(root),
+            label: dataset_label(&root_abs),
             models: notes
                 .iter()
                 .filter(|n| n.starts_with("model "))
-                .cloned()
+                .map(|n| relative(n))
                 .collect(),
-            priors_dir: layout.priors.as_deref().map(absolute),
+            priors_dir: layout.priors.as_deref().map(|p| {
+                let p = std::path::absolute(p).unwrap_or_else(|_| p.to_owned());
+                p.strip_prefix(&root_abs)
+                    .unwrap_or(&p)
+                    .display()
+                    .to_string()
+            }),
         },
         num_points: points.len(),
         num_observations: obs.len(),
@@ -794,11 +802,12 @@ pub fn import_scene(
         up: up.to_array(),
         ground,
         gt,
-        warnings,
+        warnings: warnings.iter().map(|w| relative(w)).collect(),
     };
     let scene = Scene {
         dir: out.to_owned(),
         info,
+        source: Some(SceneSource { root: root_abs }),
         points,
         obs,
     };
@@ -809,11 +818,25 @@ pub fn import_scene(
     })
 }
 
-fn absolute(p: &Path) -> String {
-    std::path::absolute(p)
-        .unwrap_or_else(|_| p.to_owned())
-        .display()
-        .to_string()
+/// What the dataset is, for people. A dataset another stage produced (the
+/// synthetic city) lives in a content-addressed folder whose name is a hash,
+/// so it is named by its producer and params; a user's dataset by its folder.
+fn dataset_label(root: &Path) -> String {
+    if let Ok(m) = crate::manifest::Manifest::read(root) {
+        let preset = m.params.get("preset").and_then(|v| v.as_str());
+        let seed = m.params.get("seed").and_then(|v| v.as_u64());
+        return match (preset, seed) {
+            (Some(preset), Some(seed)) => {
+                format!("{} preset {preset}, seed {seed}", m.producer.stage)
+            }
+            (Some(preset), None) => format!("{} preset {preset}", m.producer.stage),
+            _ => format!("{} output", m.producer.stage),
+        };
+    }
+    root.file_name().map_or_else(
+        || root.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    )
 }
 
 #[cfg(test)]

@@ -180,7 +180,9 @@ pub fn mean_nn_distance(pts: &[Point]) -> Result<f64, GeometryError> {
     }
     let index = PointIndex::new(pts)?;
     let two = NonZero::new(2).expect("2 > 0");
-    let sum: f64 = pts
+    // The queries run in parallel, the sum in point order: a parallel sum
+    // would make dTau's last digits depend on scheduling.
+    let spacing: Vec<f64> = pts
         .par_iter()
         .map(|q| {
             let nn = index
@@ -190,8 +192,8 @@ pub fn mean_nn_distance(pts: &[Point]) -> Result<f64, GeometryError> {
                 .execute();
             nn.last().map_or(0.0, |r| r.distance.sqrt())
         })
-        .sum();
-    Ok(sum / pts.len() as f64)
+        .collect();
+    Ok(spacing.iter().sum::<f64>() / pts.len() as f64)
 }
 
 /// Precision, recall and F1 at one threshold.
@@ -392,6 +394,29 @@ mod tests {
         // Strict inequality: distance exactly 0.05 does not count at tau 0.05.
         assert_eq!(d.prf(0.05).recall, 0.0);
         assert!((mean_nn_distance(&gt).unwrap() - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn mean_spacing_is_bit_identical_across_thread_counts() {
+        // Irregular spacings, so a different summation order shows in the bits.
+        let pts: Vec<Point> = (0..60_000u64)
+            .map(|i| {
+                let h = i.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+                let f = |s: u32| ((h >> s) & 0xffff) as f64 / 65536.0;
+                [f(0) * 10.0, f(16) * 10.0, f(32) * 1e-3 + (i as f64).sqrt()]
+            })
+            .collect();
+        let on = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| mean_nn_distance(&pts).unwrap())
+        };
+        let one = on(1);
+        for threads in [2, 3, 7] {
+            assert_eq!(on(threads).to_bits(), one.to_bits(), "{threads} threads");
+        }
     }
 
     #[test]

@@ -77,19 +77,14 @@ fn resolve_dir(
     }
     let candidates = [
         dataset.map(|d| d.join("priors").join(sub)),
-        scene
-            .info
-            .dataset
-            .priors_dir
-            .as_ref()
-            .map(|d| Path::new(d).join(sub)),
+        scene.dataset_priors_dir().map(|d| d.join(sub)),
     ];
     Ok(candidates.into_iter().flatten().find(|p| p.is_dir()))
 }
 
 impl Stage for AlignPriors {
     const NAME: &'static str = "align-priors";
-    const ABOUT: &'static str = "Read monocular depth/normal priors, align depth scale and shift per view to the SfM points, and write the priors artifact";
+    const ABOUT: &'static str = "Read monocular depth/normal priors, align depth scale and shift per view to the SfM points, and write the priors artifact (one that says none exist when the dataset has no prior maps)";
     const INPUTS: &'static [InputDecl] = &[
         InputDecl {
             name: "scene",
@@ -117,16 +112,13 @@ impl Stage for AlignPriors {
         };
         let depth_dir = resolve_dir(&p.depth_dir, dataset.as_deref(), &scene, "depth")?;
         let normal_dir = resolve_dir(&p.normal_dir, dataset.as_deref(), &scene, "normal")?;
-        if depth_dir.is_none() && normal_dir.is_none() {
-            bail!(
-                "no prior maps found: pass --depth-dir and/or --normal-dir, or a dataset with priors/depth and priors/normal (see the README on producing them with Depth-Anything-V2 and DSINE)"
-            );
-        }
+        let none = depth_dir.is_none() && normal_dir.is_none();
         for (what, d) in [("depth", &depth_dir), ("normal", &normal_dir)] {
             match d {
                 Some(d) => ctx
                     .events
                     .info(format!("{what} priors from {}", d.display())),
+                None if none => {}
                 None => ctx
                     .events
                     .warn(format!("no {what} priors: views go without")),
@@ -151,6 +143,11 @@ impl Stage for AlignPriors {
         let a = build(&scene, &opts, ctx.out_dir(), &|done, total| {
             events.progress(done as u64, total as u64, "views", &[]);
         })?;
+        if let Some(why) = &a.absent {
+            ctx.events.warn(format!(
+                "{why}. To add priors, put Depth-Anything-V2 / DSINE maps in priors/depth and priors/normal (docs: monocular priors)"
+            ));
+        }
         for d in &a.dropped {
             ctx.events
                 .warn(format!("{}: no depth prior: {}", d.name, d.message));

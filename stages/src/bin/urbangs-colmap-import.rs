@@ -101,6 +101,7 @@ impl Stage for ColmapImport {
         let progress = |done: u64, total: u64| events.progress(done, total, "images", &[]);
         let summary = import_scene(&root, &opts, ctx.out_dir(), &progress)
             .with_context(|| format!("importing {} as a '{}' dataset", root.display(), p.kind))?;
+        ctx.mark_volatile(urbangs_artifacts::scene::SOURCE_FILE);
         for n in &summary.notes {
             ctx.events.info(n);
         }

@@ -11,7 +11,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use urbangs_artifacts::mesh::{self, write_mesh_files};
-use urbangs_artifacts::model::load_any;
+use urbangs_artifacts::model::{load_any, require_gaussians};
 use urbangs_artifacts::protocol::Event;
 use urbangs_artifacts::scene::{Scene, Split};
 use urbangs_engine::mesh::fusion::{DepthSource, default_params, render_fusion_frame};
@@ -81,6 +81,7 @@ impl Stage for MeshStage {
         let scene_path = ctx.input("scene")?.to_path_buf();
         let gaussians = load_any(&model_path)
             .with_context(|| format!("loading the model {}", model_path.display()))?;
+        require_gaussians(&gaussians, &model_path)?;
         let scene = Scene::read(&scene_path)?;
         let views = subsample(scene.split_indices(Split::Train), params.max_views);
         if views.is_empty() {
@@ -175,10 +176,12 @@ impl Stage for MeshStage {
             "voxel_bytes": volume.voxel_bytes(),
             "raw_triangles": raw.triangles.len(),
             "cleanup": report,
+        });
+        ctx.write_timings(&serde_json::json!({
             "fuse_seconds": fuse_s,
             "extract_seconds": extract_s,
             "total_seconds": start.elapsed().as_secs_f64(),
-        });
+        }))?;
         write_mesh_files(ctx.out_dir(), &clean, stats)?;
         Ok(())
     }

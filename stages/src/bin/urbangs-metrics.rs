@@ -30,7 +30,7 @@ use anyhow::{Context, anyhow, bail};
 use serde::{Deserialize, Serialize};
 use urbangs_artifacts::lpips_weights::load_alex_lpips;
 use urbangs_artifacts::metrics::{self, BandAway, Metrics, SeamView, Seams, ViewMetrics};
-use urbangs_artifacts::model::{GAUSSIANS_FILE, read_model};
+use urbangs_artifacts::model::{GAUSSIANS_FILE, load_any, read_model, require_gaussians};
 use urbangs_artifacts::npy;
 use urbangs_artifacts::plan::Plan;
 use urbangs_artifacts::ply_mesh::{read_ply_mesh, read_ply_points};
@@ -125,8 +125,9 @@ impl Stage for MetricsStage {
         let crop = parse_crop(p.crop.as_deref())?;
         let model_dir = ctx.input("model")?.to_path_buf();
         let scene = Scene::read(ctx.input("scene")?)?;
-        let (gaussians, _) = read_model(&model_dir)
+        let gaussians = load_any(&model_dir)
             .with_context(|| format!("reading the model {}", model_dir.display()))?;
+        require_gaussians(&gaussians, &model_dir)?;
         let mut notes = Vec::new();
         let lpips = lpips_network(p.lpips_weights.as_deref(), &mut notes)?;
         if let Some((path, _)) = &lpips {
@@ -275,7 +276,13 @@ impl Stage for MetricsStage {
         let mut m = Metrics::from_views(views);
         m.notes.append(&mut notes);
         m.num_gaussians = Some(gaussians.len() as u64);
-        let model_file = model_dir.join(GAUSSIANS_FILE);
+        // The model's size on disk: the authoritative file of an artifact,
+        // or the file the user passed.
+        let model_file = if model_dir.is_dir() {
+            model_dir.join(GAUSSIANS_FILE)
+        } else {
+            model_dir.clone()
+        };
         m.model_bytes = Some(
             std::fs::metadata(&model_file)
                 .with_context(|| format!("measuring {}", model_file.display()))?

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::{Context, bail};
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
-use urbangs_artifacts::model::read_model;
+use urbangs_artifacts::model::{read_model, require_gaussians};
 use urbangs_artifacts::plan::{self, Plan, PlannedBlock, PlannedView};
 use urbangs_artifacts::scene::{Scene, Split};
 use urbangs_engine::partition::{EdgeRule, PlanParams, picture, plan as plan_partition};
@@ -42,6 +42,49 @@ struct PartitionParams {
     picture_size: usize,
 }
 
+/// Upper bound on the block count: far more than a GPU cluster refines at
+/// once, and each block writes its own artifact.
+const MAX_BLOCKS: usize = 4096;
+
+/// The engine's plan parameters, or why these stage params are unusable.
+fn plan_params(p: &PartitionParams) -> anyhow::Result<PlanParams> {
+    if !(2..=3).contains(&p.block_dim.len()) || p.block_dim.contains(&0) {
+        bail!(
+            "block_dim {:?}: give 2 (ground grid) or 3 counts, each at least 1",
+            p.block_dim
+        );
+    }
+    let blocks = p
+        .block_dim
+        .iter()
+        .try_fold(1usize, |a, &b| a.checked_mul(b));
+    if blocks.is_none_or(|b| b > MAX_BLOCKS) {
+        bail!(
+            "block_dim {:?} asks for more than {MAX_BLOCKS} blocks",
+            p.block_dim
+        );
+    }
+    let edge_rule = match p.edge_rule.as_str() {
+        "uniform" => EdgeRule::Uniform,
+        "quantile" => EdgeRule::Quantile,
+        other => bail!("edge_rule '{other}' is unknown; use uniform or quantile"),
+    };
+    let aabb = match &p.aabb {
+        None => None,
+        Some(v) if v.len() == 6 => Some(([v[0], v[1], v[2]], [v[3], v[4], v[5]])),
+        Some(v) => bail!("aabb needs 6 numbers (min xyz, max xyz), got {}", v.len()),
+    };
+    Ok(PlanParams {
+        block_dim: p.block_dim.clone(),
+        edge_rule,
+        delta_share: p.delta_share,
+        epsilon: p.epsilon,
+        visibility: p.visibility,
+        min_views: p.min_views,
+        aabb,
+    })
+}
+
 struct Partition;
 
 impl Stage for Partition {
@@ -63,30 +106,28 @@ impl Stage for Partition {
     const OUTPUT_SCHEMA: u32 = plan::SCHEMA_VERSION;
     type Params = PartitionParams;
 
+    fn validate(p: &PartitionParams) -> anyhow::Result<()> {
+        plan_params(p).map(drop)
+    }
+
     fn run(ctx: &mut StageContext, p: &PartitionParams) -> anyhow::Result<()> {
+        let params = plan_params(p)?;
         let scene = Scene::read(ctx.input("scene")?)?;
         let (gaussians, _) = read_model(ctx.input("model")?)?;
-        let edge_rule = match p.edge_rule.as_str() {
-            "uniform" => EdgeRule::Uniform,
-            "quantile" => EdgeRule::Quantile,
-            other => bail!("edge_rule '{other}' is unknown; use uniform or quantile"),
-        };
-        let aabb = match &p.aabb {
-            None => None,
-            Some(v) if v.len() == 6 => Some(([v[0], v[1], v[2]], [v[3], v[4], v[5]])),
-            Some(v) => bail!("aabb needs 6 numbers (min xyz, max xyz), got {}", v.len()),
-        };
-        let params = PlanParams {
-            block_dim: p.block_dim.clone(),
-            edge_rule,
-            delta_share: p.delta_share,
-            epsilon: p.epsilon,
-            visibility: p.visibility,
-            min_views: p.min_views,
-            aabb,
-        };
+        require_gaussians(&gaussians, ctx.input("model")?)?;
         let train = scene.split_indices(Split::Train);
         let cameras: Vec<_> = train.iter().map(|&v| scene.views()[v].camera).collect();
+        let blocks: usize = p.block_dim.iter().product();
+        if blocks > gaussians.len() || blocks > cameras.len() {
+            bail!(
+                "block_dim {:?} asks for {blocks} blocks, but the model has {} Gaussians and the scene {} training views; \
+                 a block needs Gaussians and views of its own, use at most {} blocks",
+                p.block_dim,
+                gaussians.len(),
+                cameras.len(),
+                gaussians.len().min(cameras.len())
+            );
+        }
         let up = DVec3::from_array(scene.info.up);
         ctx.events.info(format!(
             "partitioning {} Gaussians into {:?} blocks over {} training views",

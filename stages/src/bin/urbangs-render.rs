@@ -13,7 +13,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, anyhow, bail};
 use serde::{Deserialize, Serialize};
-use urbangs_artifacts::model::load_any;
+use urbangs_artifacts::model::{load_any, require_gaussians};
 use urbangs_artifacts::npy;
 use urbangs_artifacts::protocol::Event;
 use urbangs_artifacts::scene::Scene;
@@ -80,6 +80,7 @@ impl Stage for RenderStage {
         let scene_path = ctx.input("scene")?.to_path_buf();
         let gaussians = load_any(&model_path)
             .with_context(|| format!("loading the model {}", model_path.display()))?;
+        require_gaussians(&gaussians, &model_path)?;
         let scene = Scene::read(&scene_path)?;
         let views = select_views(&scene, &params.views)?;
         let out = ctx.out_dir().to_path_buf();

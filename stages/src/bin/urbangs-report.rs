@@ -150,12 +150,13 @@ impl Stage for ReportStage {
         if let Some(s) = &scene {
             r.dataset = Some(format!(
                 "{} ({}, {} views)",
-                dataset_label(Path::new(&s.info.dataset.root)),
+                s.info.dataset.label,
                 s.info.dataset.kind,
                 s.views().len()
             ));
         }
         run_section(ctx, p, &mut r);
+        r.geometry_supervision = geometry_supervision(ctx)?;
         gaussian_counts(ctx, &mut r)?;
         match (&scene, opt_input(ctx, "model")) {
             (Some(scene), Some(model)) => view_panels(ctx, p, scene, &model, &metrics_dir, &out, &mut r)?,
@@ -170,31 +171,38 @@ impl Stage for ReportStage {
         let html = render_html(&r);
         let path = out.join(HTML_FILE);
         std::fs::write(&path, html).with_context(|| format!("writing {}", path.display()))?;
+        // The page is the run's page: it carries the run id, the command and
+        // the wall times, so it is volatile; its pictures are the content.
+        ctx.mark_volatile(HTML_FILE);
         ctx.events.info(format!("report: {}", path.display()));
         Ok(())
     }
 }
 
-/// What to call the dataset at `root`: a dataset another stage produced
-/// (the synthetic city) lives in a content-addressed folder whose name is a
-/// hash, so it is named by its producer and preset; a user's dataset by its
-/// folder.
-fn dataset_label(root: &Path) -> String {
-    if let Ok(m) = Manifest::read(root) {
-        let preset = m.params.get("preset").and_then(|v| v.as_str());
-        let seed = m.params.get("seed").and_then(|v| v.as_u64());
-        return match (preset, seed) {
-            (Some(preset), Some(seed)) => {
-                format!("{} preset {preset}, seed {seed}", m.producer.stage)
-            }
-            (Some(preset), None) => format!("{} preset {preset}", m.producer.stage),
-            _ => format!("{} output", m.producer.stage),
-        };
-    }
-    root.file_name().map_or_else(
-        || root.display().to_string(),
-        |n| n.to_string_lossy().into_owned(),
-    )
+/// How the coarse stage supervised its geometry terms, from its
+/// `train_stats.json` (training views with monocular priors).
+fn geometry_supervision(ctx: &StageContext) -> anyhow::Result<Option<String>> {
+    let Some(dir) = opt_input(ctx, "coarse") else {
+        return Ok(None);
+    };
+    let path = dir.join(TRAIN_STATS);
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(None);
+    };
+    let stats: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("reading {}", path.display()))?;
+    let count = |k: &str| stats.get(k).and_then(serde_json::Value::as_u64);
+    Ok(match (count("views_with_priors"), count("train_views")) {
+        (Some(0), Some(_)) => Some(
+            "self-supervised: the dataset has no monocular priors, so the normal and inverse-depth \
+             priors were off and D-Normal was compared with the rendered normals"
+                .into(),
+        ),
+        (Some(with), Some(all)) => Some(format!(
+            "monocular depth/normal priors on {with} of {all} training views"
+        )),
+        _ => None,
+    })
 }
 
 fn opt_input(ctx: &StageContext, name: &str) -> Option<PathBuf> {

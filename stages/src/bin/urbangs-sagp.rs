@@ -11,7 +11,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
-use urbangs_artifacts::model::{KIND, SCHEMA_VERSION, read_model, write_model};
+use urbangs_artifacts::model::{KIND, SCHEMA_VERSION, read_model, require_gaussians, write_model};
 use urbangs_artifacts::scene::{Scene, Split};
 use urbangs_engine::camera::Camera;
 use urbangs_engine::raster::{CpuRasterizer, RenderOptions};
@@ -167,6 +167,7 @@ impl Stage for Sagp {
             .with_context(|| format!("reading the scene artifact {}", scene_dir.display()))?;
         let (model, info) = read_model(&model_dir)
             .with_context(|| format!("reading the model artifact {}", model_dir.display()))?;
+        require_gaussians(&model, &model_dir)?;
         let train = scene.split_indices(Split::Train);
         if train.is_empty() {
             bail!(
@@ -250,8 +251,8 @@ impl Stage for Sagp {
             "unseen_pruned": unseen_pruned,
             "grid": scored.grid,
             "histogram": { "lo": lo, "hi": hi, "bins": HISTOGRAM_BINS, "counts": counts },
-            "wall_time_s": wall,
         });
+        ctx.write_timings(&json!({ "wall_time_s": wall }))?;
         let path = ctx.out_dir().join(REPORT_FILE);
         std::fs::write(&path, serde_json::to_string_pretty(&report)?)
             .with_context(|| format!("writing {}", path.display()))?;

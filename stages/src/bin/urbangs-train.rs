@@ -173,6 +173,11 @@ fn parse_list(s: &str, what: &str) -> anyhow::Result<Vec<f64>> {
         .collect()
 }
 
+/// Far beyond any schedule (the paper trains 30k per block); a larger
+/// value is a typo.
+const MAX_ITERATIONS: u64 = 100_000_000;
+const MAX_ITERATIONS_PER_VIEW: f64 = 1_000_000.0;
+
 fn config(p: &TrainParams) -> anyhow::Result<TrainConfig> {
     let mut c = TrainConfig {
         iterations: p.iterations,
@@ -220,12 +225,15 @@ fn config(p: &TrainParams) -> anyhow::Result<TrainConfig> {
         tau: p.confidence_tau,
         enabled: p.confidence,
     };
-    if p.iterations == 0 {
-        bail!("iterations must be at least 1");
-    }
-    if !(p.iterations_per_view >= 0.0 && p.iterations_per_view.is_finite()) {
+    if !(1..=MAX_ITERATIONS).contains(&p.iterations) {
         bail!(
-            "iterations_per_view must be a finite number ≥ 0, got {}",
+            "iterations = {} is outside 1..={MAX_ITERATIONS}",
+            p.iterations
+        );
+    }
+    if !(0.0..=MAX_ITERATIONS_PER_VIEW).contains(&p.iterations_per_view) {
+        bail!(
+            "iterations_per_view = {} is outside 0..={MAX_ITERATIONS_PER_VIEW}",
             p.iterations_per_view
         );
     }
@@ -363,10 +371,23 @@ fn peak_rss_bytes() -> Option<u64> {
 /// Writes `bytes` to `path` atomically (temp file + rename), so a killed
 /// run never leaves a torn checkpoint.
 fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming into {}", path.display()))?;
-    Ok(())
+    let tmp = checkpoint_tmp(path);
+    let written = std::fs::write(&tmp, bytes)
+        .with_context(|| format!("writing {}", tmp.display()))
+        .and_then(|()| {
+            std::fs::rename(&tmp, path).with_context(|| format!("renaming into {}", path.display()))
+        });
+    if written.is_err() {
+        // A disk-full write leaves a torn file; the checkpoint it would have
+        // replaced is still whole.
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
+}
+
+/// Where a checkpoint is written before it is renamed into place.
+fn checkpoint_tmp(path: &Path) -> PathBuf {
+    path.with_extension("tmp")
 }
 
 struct Train;
@@ -400,6 +421,10 @@ impl Stage for Train {
     const OUTPUT_SCHEMA: u32 = SCHEMA_VERSION;
     type Params = TrainParams;
 
+    fn validate(p: &TrainParams) -> anyhow::Result<()> {
+        config(p).map(drop)
+    }
+
     fn run(ctx: &mut StageContext, p: &TrainParams) -> anyhow::Result<()> {
         let started = Instant::now();
         let mut cfg = config(p)?;
@@ -416,10 +441,12 @@ impl Stage for Train {
             .with_context(|| format!("reading the scene artifact {}", scene_dir.display()))?;
         let priors = if ctx.has_input("priors") {
             let dir = ctx.input("priors")?;
-            Some(
-                PriorsArtifact::open(dir)
-                    .with_context(|| format!("reading priors {}", dir.display()))?,
-            )
+            let priors = PriorsArtifact::open(dir)
+                .with_context(|| format!("reading priors {}", dir.display()))?;
+            if let Some(why) = &priors.alignment.absent {
+                ctx.events.info(format!("priors: {why}"));
+            }
+            Some(priors)
         } else {
             None
         };
@@ -573,6 +600,8 @@ impl Stage for Train {
         let inputs_id = serde_json::to_string(&ctx.spec.input_hashes).unwrap_or_default();
         std::fs::create_dir_all(ctx.work_dir())?;
         let ckpt_path: PathBuf = ctx.work_dir().join("checkpoint.bin");
+        // A run killed mid-write leaves its torn temporary behind.
+        let _ = std::fs::remove_file(checkpoint_tmp(&ckpt_path));
         let mut trainer = match std::fs::read(&ckpt_path) {
             Ok(bytes) => {
                 let t = Trainer::resume(&cfg, &inputs_id, &bytes)
@@ -687,11 +716,13 @@ impl Stage for Train {
             "test_ssim": test_ssim,
         });
         write_model(ctx.out_dir(), &out_model, info)?;
-        let stats = json!({
+        ctx.write_timings(&json!({
             "wall_time_s": wall,
-            "iterations": cfg.iterations,
             "iterations_per_s": cfg.iterations as f64 / wall,
             "peak_rss_bytes": peak_rss_bytes(),
+        }))?;
+        let stats = json!({
+            "iterations": cfg.iterations,
             "final_gaussians": out_model.len(),
             "trained_gaussians": trainer.model.len(),
             "test_psnr": test_psnr,
