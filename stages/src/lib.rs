@@ -423,7 +423,9 @@ fn absolute_path(p: &Path) -> anyhow::Result<PathBuf> {
 /// hand edit) is an error that names the file and the producing stage, never
 /// a silently different result. Inputs without a manifest (a dataset folder)
 /// are not artifacts and are read as they are.
-fn verify_inputs(spec: &StageSpec) -> anyhow::Result<()> {
+fn verify_inputs(spec: &StageSpec, events: &EventSink) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
+    let (mut files, mut bytes) = (0usize, 0u64);
     for (name, r) in &spec.inputs {
         let paths = match r {
             InputRef::One(p) => std::slice::from_ref(p),
@@ -442,7 +444,16 @@ fn verify_inputs(spec: &StageSpec) -> anyhow::Result<()> {
                     m.producer.executable.trim_start_matches("urbangs-")
                 )
             })?;
+            files += m.files.len();
+            bytes += m.files.iter().map(|f| f.size).sum::<u64>();
         }
+    }
+    if files > 0 {
+        events.info(format!(
+            "inputs verified: {files} files, {:.1} MiB in {:.2} s",
+            bytes as f64 / (1024.0 * 1024.0),
+            started.elapsed().as_secs_f64()
+        ));
     }
     Ok(())
 }
@@ -476,13 +487,13 @@ fn check_params<S: Stage>(json: &str) -> anyhow::Result<()> {
 fn run_spec<S: Stage>(spec: StageSpec) -> anyhow::Result<()> {
     let params = resolve_params::<S>(&spec.params)?;
     S::validate(&params)?;
-    verify_inputs(&spec)?;
     std::fs::create_dir_all(&spec.out_dir)
         .with_context(|| format!("creating {}", spec.out_dir.display()))?;
     std::fs::create_dir_all(&spec.work_dir)
         .with_context(|| format!("creating {}", spec.work_dir.display()))?;
     let events = EventSink::open(spec.events.as_deref())
         .with_context(|| "opening the events file".to_string())?;
+    verify_inputs(&spec, &events)?;
     let resolved = serde_json::to_value(&params)?;
     let mut ctx = StageContext {
         spec,

@@ -134,27 +134,35 @@ fn metrics_of_a_short_training_on_the_tiny_city() {
         |c: usize| (reference.data[(5 * reference.width + 3) * 3 + c] * 255.0).round() as u8;
     assert_eq!(right.0, [expect(0), expect(1), expect(2)]);
 
-    // Without weights (and without the environment variable) LPIPS is
-    // absent, not 0, and the other scores are unchanged.
-    run(
-        "urbangs-metrics",
-        &[
+    // Without a weights file (and without the environment variable) the
+    // built-in weights give exactly the fixture's LPIPS; turned off, LPIPS
+    // is absent, not 0, and the other scores are unchanged.
+    let (model, scene) = (t("model"), t("scene"));
+    let no_weights = |out: &str, extra: &[&str]| {
+        let dir = t(out);
+        let mut args = vec![
             "--model",
-            s(&t("model")),
+            s(&model),
             "--scene",
-            s(&t("scene")),
+            s(&scene),
             "--save-renders",
             "false",
             "--out",
-            s(&t("m2")),
-        ],
-    );
-    let m2 = read(&t("m2"));
-    assert!(m2["lpips"].is_null(), "{m2}");
-    assert!(m2["views"][0]["lpips"].is_null());
+            s(&dir),
+        ];
+        args.extend_from_slice(extra);
+        run("urbangs-metrics", &args);
+        read(&dir)
+    };
+    let m2 = no_weights("m2", &[]);
+    assert_eq!(m2["lpips"], m["lpips"], "built-in weights: {m2}");
     assert_eq!(m2["psnr"], m["psnr"]);
-    assert!(m2["notes"].to_string().contains("lpips: absent"));
     assert!(!t("m2").join("renders").exists());
+    let m3 = no_weights("m3", &["--lpips", "false"]);
+    assert!(m3["lpips"].is_null(), "{m3}");
+    assert!(m3["views"][0]["lpips"].is_null());
+    assert_eq!(m3["psnr"], m["psnr"]);
+    assert!(m3["notes"].to_string().contains("lpips: absent"));
 }
 
 /// `$URBANGS_LPIPS_WEIGHTS` is the default of `lpips_weights`, so it is in

@@ -28,7 +28,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, anyhow, bail};
 use serde::{Deserialize, Serialize};
-use urbangs_artifacts::lpips_weights::load_alex_lpips;
+use urbangs_artifacts::lpips_weights::{BUILT_IN_NAME, built_in_alex_lpips, load_alex_lpips};
 use urbangs_artifacts::metrics::{self, BandAway, Metrics, SeamView, Seams, ViewMetrics};
 use urbangs_artifacts::model::{GAUSSIANS_FILE, load_any, read_model, require_gaussians};
 use urbangs_artifacts::npy;
@@ -54,7 +54,10 @@ const RENDERS_DIR: &str = "renders";
 
 #[derive(clap::Args, Serialize, Deserialize, Clone, Debug)]
 struct MetricsParams {
-    /// LPIPS(alex) v0.1 weights as safetensors (default: $URBANGS_LPIPS_WEIGHTS; without either LPIPS is reported as absent)
+    /// Score LPIPS(alex) v0.1 on the test views
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    lpips: bool,
+    /// Other LPIPS(alex) v0.1 weights as safetensors (default: $URBANGS_LPIPS_WEIGHTS, else the built-in weights)
     // The environment variable is the param's default, so the runner's
     // resolved params, and with them the cache key, carry it: setting or
     // changing it reruns the metrics.
@@ -129,10 +132,9 @@ impl Stage for MetricsStage {
             .with_context(|| format!("reading the model {}", model_dir.display()))?;
         require_gaussians(&gaussians, &model_dir)?;
         let mut notes = Vec::new();
-        let lpips = lpips_network(p.lpips_weights.as_deref(), &mut notes)?;
-        if let Some((path, _)) = &lpips {
-            ctx.events
-                .info(format!("LPIPS(alex) weights: {}", path.display()));
+        let lpips = lpips_network(p, &mut notes)?;
+        if let Some((source, _)) = &lpips {
+            ctx.events.info(format!("LPIPS(alex): {source}"));
         }
 
         let plan = if ctx.has_input("plan") {
@@ -366,27 +368,34 @@ fn show(v: Option<f64>) -> String {
     v.map_or_else(|| "—".into(), |x| format!("{x:.4}"))
 }
 
-/// The LPIPS network from `lpips_weights` (which defaults to
-/// `$URBANGS_LPIPS_WEIGHTS`), else none (with a note saying how to get it).
-/// A path that is given but unreadable is an error: the user asked for LPIPS.
+/// The LPIPS network and where its weights came from: `lpips_weights`
+/// (which defaults to `$URBANGS_LPIPS_WEIGHTS`), else the built-in weights;
+/// none when `lpips` is off. A path that is given but unreadable is an
+/// error: the user asked for those weights.
 fn lpips_network(
-    given: Option<&Path>,
+    p: &MetricsParams,
     notes: &mut Vec<String>,
-) -> anyhow::Result<Option<(PathBuf, AlexLpips)>> {
-    let Some(path) = given.filter(|p| !p.as_os_str().is_empty()) else {
-        notes.push(format!(
-            "lpips: absent, no LPIPS(alex) weights (pass lpips_weights or set {LPIPS_ENV} \
-             to alexnet_lpips_v0.1.safetensors; see the README)"
-        ));
+) -> anyhow::Result<Option<(String, AlexLpips)>> {
+    if !p.lpips {
+        notes.push("lpips: absent, turned off (lpips=false)".into());
         return Ok(None);
-    };
-    let net = load_alex_lpips(path).with_context(|| {
-        format!(
-            "loading the LPIPS weights {} (lpips_weights or {LPIPS_ENV})",
-            path.display()
-        )
-    })?;
-    Ok(Some((path.to_path_buf(), net)))
+    }
+    match p
+        .lpips_weights
+        .as_deref()
+        .filter(|p| !p.as_os_str().is_empty())
+    {
+        Some(path) => {
+            let net = load_alex_lpips(path).with_context(|| {
+                format!(
+                    "loading the LPIPS weights {} (lpips_weights or {LPIPS_ENV})",
+                    path.display()
+                )
+            })?;
+            Ok(Some((path.display().to_string(), net)))
+        }
+        None => Ok(Some((BUILT_IN_NAME.to_owned(), built_in_alex_lpips()?))),
+    }
 }
 
 /// Precision / recall / F1 of the mesh against the scene's GT points, or
