@@ -20,13 +20,16 @@ use crate::pipeline::{Override, Pipeline};
 use crate::plan::Model;
 use crate::progress::Progress;
 use crate::record::{RunRecord, RunStatus};
+use crate::reference;
 use crate::run::{self, RunOptions};
 use crate::signals;
 use crate::stageinfo::{self, StageInfos};
 use crate::status;
 use crate::workspace::{self, Workspace, WorkspaceLock};
 
-const SUBCOMMANDS: &[&str] = &["run", "batch", "status", "dag", "gc", "report", "help"];
+const SUBCOMMANDS: &[&str] = &[
+    "run", "batch", "status", "dag", "gc", "report", "stages", "help",
+];
 /// Flags that only a stage executable takes: `urbangs report --out DIR`
 /// is the report stage run by hand, not the runner's `report`.
 const STAGE_FLAGS: &[&str] = &["--out", "--spec", "--describe"];
@@ -66,6 +69,12 @@ enum Cmd {
         set: Vec<String>,
         #[arg(long, value_enum, default_value_t = Format::Mermaid)]
         format: Format,
+    },
+    /// List the installed stages, or print their parameter reference.
+    Stages {
+        /// The full reference as Markdown (what docs/stages.md holds).
+        #[arg(long)]
+        markdown: bool,
     },
     /// Remove artifacts and work directories the latest run did not use.
     Gc {
@@ -280,9 +289,26 @@ fn execute(cli: Cli, argv: &[String]) -> Result<ExitCode, Fail> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Cmd::Stages { markdown } => {
+            let stages = stageinfo::all_stages();
+            if stages.is_empty() {
+                return Err(Fail(
+                    2,
+                    anyhow::anyhow!(
+                        "no stage executables next to urbangs or in $URBANGS_STAGE_PATH; build them with `cargo build --release`"
+                    ),
+                ));
+            }
+            if markdown {
+                print!("{}", reference::markdown(&stages));
+            } else {
+                print!("{}", reference::summary(&stages));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Cmd::Gc { workspace, dry_run } => {
             let ws = Workspace::new(&workspace);
-            let _lock = ws.lock().map_err(|e| Fail(3, e))?;
+            let _lock = lock(&ws)?;
             let report = gc::gc(&ws, dry_run).map_err(|e| Fail(1, e))?;
             for r in &report.removed {
                 println!(
@@ -551,12 +577,7 @@ fn run_cmd(a: RunArgs, argv: &[String]) -> Result<ExitCode, Fail> {
 /// (exit 3 when another run holds it), remove the unfinished outputs an
 /// interrupted run left, and install the Ctrl-C handlers.
 fn begin(ws: &Workspace, progress: &mut Progress) -> Result<WorkspaceLock, Fail> {
-    // Exit 3 is reserved for "another run holds the lock"; a workspace that
-    // cannot be one (a file, no permission) is a bad argument.
-    let lock = ws.lock().map_err(|e| {
-        let code = if e.is::<workspace::Locked>() { 3 } else { 2 };
-        Fail(code, e)
-    })?;
+    let lock = lock(ws)?;
     let swept = ws.sweep_partials().map_err(|e| Fail(1, e))?;
     ws.sweep_record_temporaries().map_err(|e| Fail(1, e))?;
     if swept > 0 {
@@ -566,6 +587,16 @@ fn begin(ws: &Workspace, progress: &mut Progress) -> Result<WorkspaceLock, Fail>
     }
     signals::install();
     Ok(lock)
+}
+
+/// Takes the workspace lock. Exit 3 is reserved for "another run holds the
+/// lock"; a workspace that cannot be one (a file, no permission) is a bad
+/// argument.
+fn lock(ws: &Workspace) -> Result<WorkspaceLock, Fail> {
+    ws.lock().map_err(|e| {
+        let code = if e.is::<workspace::Locked>() { 3 } else { 2 };
+        Fail(code, e)
+    })
 }
 
 /// `urbangs <stage> ARGS` → `urbangs-<stage> ARGS`.

@@ -22,6 +22,7 @@ pub mod pipeline;
 pub mod plan;
 pub mod progress;
 pub mod record;
+pub mod reference;
 pub mod run;
 pub mod signals;
 pub mod stageinfo;

@@ -19,11 +19,39 @@ pub struct InputInfo {
     pub name: String,
     #[serde(default)]
     pub required: bool,
+    #[serde(default)]
+    pub help: String,
+}
+
+/// One parameter as `--describe` documents it.
+#[derive(Clone, Debug, Deserialize)]
+pub struct ParamDoc {
+    pub name: String,
+    pub flag: String,
+    #[serde(rename = "type")]
+    pub kind: String,
+    #[serde(default)]
+    pub default: Value,
+    #[serde(default)]
+    pub choices: Vec<String>,
+    #[serde(default)]
+    pub env: Option<String>,
+    #[serde(default)]
+    pub help: String,
 }
 
 /// What `urbangs-<stage> --describe` prints.
 #[derive(Clone, Debug, Deserialize)]
 pub struct Describe {
+    #[serde(default)]
+    pub stage: String,
+    #[serde(default)]
+    pub about: String,
+    /// Not listed in `urbangs stages` (test doubles).
+    #[serde(default)]
+    pub hidden: bool,
+    #[serde(default)]
+    pub param_docs: Vec<ParamDoc>,
     pub output_kind: String,
     pub output_schema: u32,
     #[serde(default)]
@@ -51,7 +79,9 @@ pub struct StageInfo {
     pub describe: Describe,
 }
 
-pub fn search_dirs() -> Vec<PathBuf> {
+/// Where this installation's stages live: `$URBANGS_STAGE_PATH`, then the
+/// folder of the running `urbangs`.
+fn own_dirs() -> Vec<PathBuf> {
     let mut dirs = Vec::new();
     if let Some(p) = std::env::var_os("URBANGS_STAGE_PATH") {
         dirs.extend(std::env::split_paths(&p).filter(|d| !d.as_os_str().is_empty()));
@@ -62,6 +92,11 @@ pub fn search_dirs() -> Vec<PathBuf> {
     {
         dirs.push(d);
     }
+    dirs
+}
+
+pub fn search_dirs() -> Vec<PathBuf> {
+    let mut dirs = own_dirs();
     if let Some(p) = std::env::var_os("PATH") {
         dirs.extend(std::env::split_paths(&p));
     }
@@ -127,6 +162,32 @@ impl StageInfos {
         self.accepted.insert(key);
         Ok(())
     }
+}
+
+/// Every stage executable found where stages are looked for (not `$PATH`),
+/// described, by name; executables that are not stages are skipped.
+pub fn all_stages() -> Vec<StageInfo> {
+    let mut found: std::collections::BTreeMap<String, StageInfo> = Default::default();
+    for dir in own_dirs() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let Some(run) = name.strip_prefix("urbangs-") else {
+                continue;
+            };
+            if run.contains('.') || found.contains_key(run) || !e.path().is_file() {
+                continue;
+            }
+            if let Ok(info) = describe(&e.path())
+                && !info.describe.hidden
+            {
+                found.insert(run.to_owned(), info);
+            }
+        }
+    }
+    found.into_values().collect()
 }
 
 fn describe(exe: &Path) -> anyhow::Result<StageInfo> {

@@ -50,6 +50,9 @@ pub trait Stage {
     /// refuses to publish without them.
     const OUTPUTS: &'static [&'static str] = &[];
     type Params: Args + FromArgMatches + Serialize + DeserializeOwned + Clone;
+    /// Left out of `urbangs stages` and the generated parameter reference
+    /// (test doubles).
+    const HIDDEN: bool = false;
 
     /// Refuses parameter values the stage cannot honour (out of range,
     /// contradictory), before any input is read. The runner asks every
@@ -245,20 +248,60 @@ pub fn resolve_params<S: Stage>(given: &Value) -> anyhow::Result<S::Params> {
     })
 }
 
+/// One parameter as the reference documents it: its key, flag, kind of
+/// value, default and help, all from the clap definition.
+fn param_docs<S: Stage>(defaults: &Value) -> Vec<Value> {
+    let cmd = S::Params::augment_args(Command::new("docs"));
+    cmd.get_arguments()
+        .filter(|a| a.get_long().is_some())
+        .map(|a| {
+            let key = a.get_id().as_str().to_owned();
+            let default = defaults.get(&key).cloned().unwrap_or(Value::Null);
+            let choices: Vec<String> = a
+                .get_possible_values()
+                .iter()
+                .filter(|v| !v.is_hide_set())
+                .map(|v| v.get_name().to_owned())
+                .collect();
+            let kind = match (&default, choices.is_empty()) {
+                (_, false) => "choice",
+                (Value::Bool(_), _) => "bool",
+                (Value::Number(n), _) if n.is_f64() => "number",
+                (Value::Number(_), _) => "integer",
+                (Value::String(_), _) => "string",
+                (Value::Array(_), _) => "list",
+                _ => "optional",
+            };
+            serde_json::json!({
+                "name": key,
+                "flag": format!("--{}", a.get_long().expect("filtered")),
+                "type": kind,
+                "default": default,
+                "choices": choices,
+                "env": a.get_env().map(|e| e.to_string_lossy().into_owned()),
+                "help": a.get_help().map(|h| h.to_string()).unwrap_or_default(),
+            })
+        })
+        .collect()
+}
+
 fn describe<S: Stage>() -> anyhow::Result<Value> {
     let inputs: Vec<Value> = S::INPUTS
         .iter()
         .map(|i| serde_json::json!({"name": i.name, "required": i.required, "help": i.help}))
         .collect();
+    let params = default_params::<S>()?;
     Ok(serde_json::json!({
         "stage": S::NAME,
         "about": S::ABOUT,
+        "hidden": S::HIDDEN,
         "output_kind": S::OUTPUT_KIND,
         "output_schema": S::OUTPUT_SCHEMA,
         "outputs": S::OUTPUTS,
         "version": env!("CARGO_PKG_VERSION"),
         "inputs": inputs,
-        "params": default_params::<S>()?,
+        "param_docs": param_docs::<S>(&params),
+        "params": params,
     }))
 }
 

@@ -86,6 +86,7 @@ fn describe_input(dir: &Path) -> anyhow::Result<String> {
 }
 
 impl Stage for TestStage {
+    const HIDDEN: bool = true;
     const NAME: &'static str = "teststage";
     const ABOUT: &'static str = "Test stage for the runner's tests";
     const INPUTS: &'static [InputDecl] = &[
