@@ -20,13 +20,16 @@ use crate::pipeline::{Override, Pipeline};
 use crate::plan::Model;
 use crate::progress::Progress;
 use crate::record::{RunRecord, RunStatus};
+use crate::reference;
 use crate::run::{self, RunOptions};
 use crate::signals;
 use crate::stageinfo::{self, StageInfos};
 use crate::status;
-use crate::workspace::{Workspace, WorkspaceLock};
+use crate::workspace::{self, Workspace, WorkspaceLock};
 
-const SUBCOMMANDS: &[&str] = &["run", "batch", "status", "dag", "gc", "report", "help"];
+const SUBCOMMANDS: &[&str] = &[
+    "run", "batch", "status", "dag", "gc", "report", "stages", "help",
+];
 /// Flags that only a stage executable takes: `urbangs report --out DIR`
 /// is the report stage run by hand, not the runner's `report`.
 const STAGE_FLAGS: &[&str] = &["--out", "--spec", "--describe"];
@@ -66,6 +69,12 @@ enum Cmd {
         set: Vec<String>,
         #[arg(long, value_enum, default_value_t = Format::Mermaid)]
         format: Format,
+    },
+    /// List the installed stages, or print their parameter reference.
+    Stages {
+        /// The full reference as Markdown (what docs/stages.md holds).
+        #[arg(long)]
+        markdown: bool,
     },
     /// Remove artifacts and work directories the latest run did not use.
     Gc {
@@ -280,9 +289,26 @@ fn execute(cli: Cli, argv: &[String]) -> Result<ExitCode, Fail> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Cmd::Stages { markdown } => {
+            let stages = stageinfo::all_stages();
+            if stages.is_empty() {
+                return Err(Fail(
+                    2,
+                    anyhow::anyhow!(
+                        "no stage executables next to urbangs or in $URBANGS_STAGE_PATH; build them with `cargo build --release`"
+                    ),
+                ));
+            }
+            if markdown {
+                print!("{}", reference::markdown(&stages));
+            } else {
+                print!("{}", reference::summary(&stages));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Cmd::Gc { workspace, dry_run } => {
             let ws = Workspace::new(&workspace);
-            let _lock = ws.lock().map_err(|e| Fail(3, e))?;
+            let _lock = lock(&ws)?;
             let report = gc::gc(&ws, dry_run).map_err(|e| Fail(1, e))?;
             for r in &report.removed {
                 println!(
@@ -451,7 +477,16 @@ fn batch_cmd(a: BatchArgs, argv: &[String]) -> Result<ExitCode, Fail> {
     };
     config(batch::select(&b, &opts.only))?;
     if a.dry_run {
-        config(batch::dry_run(&b, &opts))?;
+        let bad = config(batch::dry_run(&b, &opts))?;
+        if !bad.is_empty() {
+            eprintln!(
+                "error: {} entr{} cannot run as configured: {}",
+                bad.len(),
+                if bad.len() == 1 { "y" } else { "ies" },
+                bad.join(", ")
+            );
+            return Ok(ExitCode::from(2));
+        }
         return Ok(ExitCode::SUCCESS);
     }
     let mut progress = Progress::new();
@@ -500,8 +535,15 @@ fn run_cmd(a: RunArgs, argv: &[String]) -> Result<ExitCode, Fail> {
     let ws = Workspace::new(&a.common.workspace);
     let model = config(Model::prepare(&p, &ws, &mut StageInfos::default()))?;
     if a.dry_run {
-        let n = status::print_dry_run(&model, &needed, &forced);
-        println!("dry run: {n} job(s) or stage(s) would run");
+        let d = status::print_dry_run(&model, &needed, &forced);
+        println!("dry run: {} job(s) or stage(s) would run", d.would_run);
+        if d.errors > 0 {
+            eprintln!(
+                "error: {} stage(s) cannot run as configured (the 'error' rows above)",
+                d.errors
+            );
+            return Ok(ExitCode::from(2));
+        }
         return Ok(ExitCode::SUCCESS);
     }
     let mut progress = Progress::new();
@@ -535,8 +577,9 @@ fn run_cmd(a: RunArgs, argv: &[String]) -> Result<ExitCode, Fail> {
 /// (exit 3 when another run holds it), remove the unfinished outputs an
 /// interrupted run left, and install the Ctrl-C handlers.
 fn begin(ws: &Workspace, progress: &mut Progress) -> Result<WorkspaceLock, Fail> {
-    let lock = ws.lock().map_err(|e| Fail(3, e))?;
+    let lock = lock(ws)?;
     let swept = ws.sweep_partials().map_err(|e| Fail(1, e))?;
+    ws.sweep_record_temporaries().map_err(|e| Fail(1, e))?;
     if swept > 0 {
         progress.line(&format!(
             "removed {swept} unfinished output(s) left by an interrupted run"
@@ -544,6 +587,16 @@ fn begin(ws: &Workspace, progress: &mut Progress) -> Result<WorkspaceLock, Fail>
     }
     signals::install();
     Ok(lock)
+}
+
+/// Takes the workspace lock. Exit 3 is reserved for "another run holds the
+/// lock"; a workspace that cannot be one (a file, no permission) is a bad
+/// argument.
+fn lock(ws: &Workspace) -> Result<WorkspaceLock, Fail> {
+    ws.lock().map_err(|e| {
+        let code = if e.is::<workspace::Locked>() { 3 } else { 2 };
+        Fail(code, e)
+    })
 }
 
 /// `urbangs <stage> ARGS` → `urbangs-<stage> ARGS`.
