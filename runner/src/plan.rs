@@ -89,7 +89,9 @@ impl<'a> Model<'a> {
                         .iter()
                         .map(|i| i.name.as_str())
                         .collect();
-                    for name in s.inputs.keys() {
+                    // Checked as written: an input that `dataset.convert`
+                    // leaves unwired for this dataset is still declared.
+                    for name in s.def.inputs.keys() {
                         if !declared.contains(&name.as_str()) {
                             bail!(
                                 "{}: stage '{}' ({exe}) has no input '{name}'; it takes: {}",
@@ -104,7 +106,7 @@ impl<'a> Model<'a> {
                         }
                     }
                     for i in info.describe.inputs.iter().filter(|i| i.required) {
-                        if !s.inputs.contains_key(&i.name) {
+                        if !s.def.inputs.contains_key(&i.name) {
                             bail!(
                                 "{}: stage '{}' ({exe}) needs input '{}'; wire it under `inputs:`",
                                 pipeline.path.display(),

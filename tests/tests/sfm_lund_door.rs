@@ -326,6 +326,44 @@ fn sfm_errors_say_what_to_change() {
         "{err}"
     );
 
+    // Parameters that cannot work are refused up front (the runner asks
+    // every stage before a run starts).
+    for (params, says) in [
+        (
+            r#"{"camera_model": "FISHEYE9"}"#,
+            "not a COLMAP camera model",
+        ),
+        (r#"{"matcher": "vocab"}"#, "matcher 'vocab'"),
+        (
+            r#"{"colmap_options": ["Mapper"]}"#,
+            "must be Section.name=value",
+        ),
+        (
+            r#"{"matcher": "exhaustive", "colmap_options": ["SpatialMatching.max_distance=5"]}"#,
+            "for another matcher",
+        ),
+    ] {
+        let o = Command::new(urbangs_tests::stage_bin("urbangs-sfm"))
+            .args(["--check-params", params])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{params}: {err}");
+        assert!(err.contains(says), "{params}: {err}");
+    }
+    let ok = Command::new(urbangs_tests::stage_bin("urbangs-sfm"))
+        .args([
+            "--check-params",
+            r#"{"colmap_options": ["SequentialMatching.overlap=5"]}"#,
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+
     noise_png(&photos.join("n2.png"), 2);
     let (code, err) = hand_run(&photos, &out, &[(PROGRAM_ENV, "/nonexistent/colmap")]);
     assert_eq!(code, 1, "{err}");

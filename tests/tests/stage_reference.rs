@@ -35,6 +35,7 @@ fn the_committed_stage_reference_is_the_generated_one() {
     // Every stage is there, the test double is not.
     for stage in [
         "synth",
+        "sfm",
         "colmap-import",
         "train",
         "sagp",

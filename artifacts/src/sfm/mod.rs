@@ -5,7 +5,6 @@
 //! OUT/images/...          the photos, copied (sub-folders kept)
 //! OUT/sparse/0/*.bin      the model with the most registered images
 //! OUT/sfm.json            SfmSummary: counts, errors, left-out photos, other models
-//! OUT/sfm_timings.json    wall time per phase
 //! WORK/database.db        COLMAP's features and matches
 //! WORK/sparse/N/          every model the mapper built
 //! ```
@@ -269,7 +268,8 @@ pub fn build_commands(
     Ok(cmds)
 }
 
-/// What a reconstruction produced (also written to the output).
+/// What a reconstruction produced: the summary (written to the output)
+/// and the wall time per phase (for the stage's timings file).
 #[derive(Clone, Debug)]
 pub struct SfmOutcome {
     pub summary: SfmSummary,
@@ -340,7 +340,9 @@ fn first_names(names: &[String]) -> String {
     }
 }
 
-fn check_options(opts: &SfmOptions) -> Result<(), SfmError> {
+/// Refuses options that cannot work whatever the photos (COLMAP options
+/// for a matcher that cannot run included).
+pub fn check_options(opts: &SfmOptions) -> Result<(), SfmError> {
     if !(0.0..=1.0).contains(&opts.min_registered_share) {
         return Err(SfmError::Input(format!(
             "min_registered_share {} must lie in [0, 1]",
@@ -357,7 +359,23 @@ fn check_options(opts: &SfmOptions) -> Result<(), SfmError> {
             "sequential_overlap must be at least 1".into(),
         ));
     }
-    Ok(())
+    // `auto` chooses from the photos, so its options are checked against
+    // every matcher it may choose.
+    let candidates = match opts.matcher {
+        Matcher::Auto => vec![Matcher::Exhaustive, Matcher::Sequential, Matcher::Spatial],
+        m => vec![m],
+    };
+    let (images, work) = (Path::new("images"), Path::new("work"));
+    let mut first_error = None;
+    for m in candidates {
+        match build_commands(opts, m, images, work) {
+            Ok(_) => return Ok(()),
+            Err(e) => {
+                first_error.get_or_insert(e);
+            }
+        }
+    }
+    Err(first_error.expect("at least one candidate"))
 }
 
 /// Removes what an earlier attempt of this stage left in its work dir.
@@ -551,7 +569,6 @@ pub fn run_sfm(
         std::fs::copy(&from, model_dir.join(f)).map_err(|e| SfmError::io(&from, e))?;
     }
     summary.write(out)?;
-    timings.write(out)?;
     Ok(SfmOutcome { summary, timings })
 }
 

@@ -1,7 +1,7 @@
 //! `sfm.json`, what a reconstruction achieved, every number derived from
 //! the kept model (so the same model gives the same bytes), and
-//! `sfm_timings.json`, the wall time of each phase (the one file of the
-//! artifact that differs between identical runs).
+//! [`SfmTimings`], the wall time of each phase, which the stage keeps in
+//! its volatile timings file.
 
 use std::path::Path;
 
@@ -11,7 +11,6 @@ use super::SfmError;
 use crate::colmap::Model;
 
 pub const SUMMARY_FILE: &str = "sfm.json";
-pub const TIMINGS_FILE: &str = "sfm_timings.json";
 
 /// A model COLMAP built besides the kept one (photos it could not connect).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -112,12 +111,6 @@ impl SfmSummary {
         let path = dir.join(SUMMARY_FILE);
         let text = std::fs::read_to_string(&path).map_err(|e| SfmError::io(&path, e))?;
         serde_json::from_str(&text).map_err(|e| SfmError::Input(format!("{}: {e}", path.display())))
-    }
-}
-
-impl SfmTimings {
-    pub fn write(&self, dir: &Path) -> Result<(), SfmError> {
-        write_json(&dir.join(TIMINGS_FILE), self)
     }
 }
 

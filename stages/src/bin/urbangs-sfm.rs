@@ -1,7 +1,8 @@
 //! `urbangs-sfm`: a folder of photos → a COLMAP dataset (`images/`,
 //! `sparse/0/`, `sfm.json`) that `colmap-import` reads as `kind: colmap`.
 //! The work is in `urbangs_artifacts::sfm`; this binary maps parameters
-//! (named after the COLMAP options they set) and reports the outcome.
+//! (named after the COLMAP options they set), reports the outcome and
+//! keeps the wall time of each COLMAP phase in the volatile `timings.json`.
 
 use std::collections::BTreeMap;
 use std::process::ExitCode;
@@ -10,11 +11,11 @@ use anyhow::{Context, anyhow};
 use serde::{Deserialize, Serialize};
 use urbangs_artifacts::colmap::CameraModel;
 use urbangs_artifacts::sfm::colmap_cli::Colmap;
-use urbangs_artifacts::sfm::summary::{SUMMARY_FILE, TIMINGS_FILE};
+use urbangs_artifacts::sfm::summary::SUMMARY_FILE;
 use urbangs_artifacts::sfm::{
-    CameraMode, KIND, MODEL_DIR, Matcher, SCHEMA_VERSION, SfmOptions, run_sfm,
+    self, CameraMode, KIND, MODEL_DIR, Matcher, SCHEMA_VERSION, SfmOptions, run_sfm,
 };
-use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
+use urbangs_stages::{InputDecl, Stage, StageContext, TIMINGS_FILE, stage_main};
 
 #[derive(clap::Args, Serialize, Deserialize, Clone, Debug)]
 struct SfmParams {
@@ -90,6 +91,11 @@ impl Stage for SfmStage {
     ];
     type Params = SfmParams;
 
+    fn validate(p: &SfmParams) -> anyhow::Result<()> {
+        sfm::check_options(&options(p, 1)?)?;
+        Ok(())
+    }
+
     fn tools() -> BTreeMap<String, String> {
         BTreeMap::from([("colmap".to_owned(), Colmap::identity())])
     }
@@ -112,6 +118,7 @@ impl Stage for SfmStage {
             t.matching_s.round(),
             t.mapping_s.round()
         ));
+        ctx.write_timings(&serde_json::to_value(t)?)?;
         Ok(())
     }
 }
