@@ -45,9 +45,9 @@ stages:
   coarse:
     run: train
     inputs: {scene: import, priors: priors}
-    # 30k iterations is the paper's schedule; 3000 keeps the CPU run of the
-    # synthetic city's coarse stage to about 7 min on 2 cores (README; the
-    # schedules scale with the count).
+    # 30k iterations is the paper's schedule; a tenth of it keeps the
+    # synthetic city's coarse stage to minutes on a CPU (the schedules scale
+    # with the count; timings in docs/benchmarks.md).
     params: {mode: coarse, iterations: 3000, backend: "${engine.backend}"}
 
   sagp:

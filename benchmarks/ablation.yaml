@@ -14,9 +14,8 @@
 # each entry trains its own coarse model.
 #
 # The common settings below are CI-sized (the tiny city, short schedules) so
-# the whole batch runs in minutes on a CPU; LPIPS needs
-# URBANGS_LPIPS_WEIGHTS (or metrics.lpips_weights) pointing at
-# alexnet_lpips_v0.1.safetensors, otherwise it is reported as absent.
+# the whole batch runs in minutes on a CPU. LPIPS uses the weights built
+# into the metrics stage (metrics.lpips_weights overrides them).
 name: ablation
 pipeline: ../pipeline.yaml
 set:

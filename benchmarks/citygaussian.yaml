@@ -4,8 +4,8 @@
 #   urbangs batch benchmarks/citygaussian.yaml --data-root /data --workspace /scratch/ws
 #   urbangs batch benchmarks/citygaussian.yaml --data-root /data --only building --dry-run
 #
-# Datasets are laid out as CityGaussian prepares them (see the README,
-# "Supported dataset layouts"), relative to --data-root:
+# Datasets are laid out as CityGaussian prepares them (docs/pipeline.md,
+# "Datasets"), relative to --data-root:
 #   mill19/building-pixsfm, mill19/rubble-pixsfm          (kind mill19: train/ and val/)
 #   urban_scene_3d/residence-pixsfm, .../sci-art-pixsfm   (kind urbanscene3d)
 #   GauU_Scene/<scene>                                   (kind gauu: images, sparse/0, LiDAR .ply)
@@ -31,8 +31,9 @@
 #   campus, [4,2,1] LFLS (third axis vertical there), down_sample_factor 3.4175. The
 #   Russian Building settings were not found: UNCONFIRMED, the values below copy SMBU.
 #   TSDF voxel_length 0.01 / sdf_trunc 0.04 / depth_trunc 2.0 are CityGaussian's GauU-Scene
-#   mesh-extraction values as issue 10 quotes them; UNCONFIRMED here, and they are in
-#   CityGaussian V2's normalised scene units, so check them against the scene's scale.
+#   mesh-extraction values as the project's mesh/metrics specification quotes them;
+#   UNCONFIRMED here, and they are in CityGaussian V2's normalised scene units, so check
+#   them against the scene's scale.
 # * Mill-19 and UrbanScene3D have no ground-truth geometry: P/R/F1 are reported absent and
 #   the TSDF uses the scene-derived defaults (depth_trunc = 2·radius, voxel = depth_trunc/1024).
 name: citygaussian

@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
-# Block-count study (issue 9 acceptance): 1 block vs 2×2 vs 3×3 on the
+# Block-count study: 1 block vs 2×2 vs 3×3 on the
 # synthetic city with the same refine iterations per view, the default
 # pipeline otherwise. SPLIT=per-view (default): every block trains N
 # iterations per view it holds (`refine.iterations_per_view`), so each view
 # is visited as often as in the one-block run and a block's density control
 # gets the schedule of its own run length. SPLIT=total: N iterations in
-# total, each of B blocks N/B (the earlier study; short blocks then lose
+# total, each of B blocks N/B (short blocks then lose
 # their densification steps). The shared prefix (synth → import → priors →
 # coarse → sagp) is computed once in one workspace and cached for the other
 # configurations; partition → refine → merge → mesh → metrics rerun per

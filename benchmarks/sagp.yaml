@@ -1,7 +1,7 @@
-# Issue 8's acceptance comparison: global pruning of the coarse model at the
-# same pruned fraction with SAGP, LightGaussian and plain opacity, against no
-# pruning (paper §3.3; the paper's Russian scene: 6.37M → 2.45M Gaussians,
-# PSNR 24.68 → 24.66, F1 0.543 → 0.546, LightGaussian 3.02M / 24.53 / 0.528).
+# The pruning comparison: global pruning of the coarse model at the same
+# pruned fraction with SAGP, LightGaussian and plain opacity, against no
+# pruning (paper §3.3; the paper's figures and ours are in
+# docs/benchmarks.md).
 #
 #   urbangs batch benchmarks/sagp.yaml
 #   urbangs batch benchmarks/sagp.yaml --set synth.preset=small --set coarse.iterations=3000 \

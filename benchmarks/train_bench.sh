@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Trainer benchmarks (issue 6): coarse training of the synthetic `small`
+# Trainer benchmarks: coarse training of the synthetic `small`
 # city (the default pipeline.yaml up to its coarse stage: 3000 iterations)
 # or of the real fixture lund_door (benchmarks/train_lund_door.yaml: the
 # OpenSplat peer's split, resolution and 2000 iterations), then the metrics

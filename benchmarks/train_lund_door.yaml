@@ -1,8 +1,7 @@
-# Trainer benchmark on the real fixture lund_door (issue 6): the peer setup,
-# OpenSplat v1.1.5 `--cpu` with its defaults, is 323×483 (downscale 4),
-# DSC_0001 and DSC_0009 held out (every 8th image by name), 2000 iterations:
-# held-out PSNR 30.06 / 35.33 dB (mean 32.70), 38k Gaussians, 19.6 min,
-# peak RSS 0.94 GB on a 2-core machine of this kind.
+# Trainer benchmark on the real fixture lund_door in the setup of the
+# OpenSplat v1.1.5 `--cpu` peer (its defaults): 323×483 (downscale 4),
+# DSC_0001 and DSC_0009 held out (every 8th image by name), 2000 iterations,
+# so the two can be compared (both sets of figures: docs/benchmarks.md).
 #
 #   benchmarks/train_bench.sh lund_door
 #

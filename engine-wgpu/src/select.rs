@@ -2,9 +2,9 @@
 //! type over both engines, so stages stay generic-free.
 //!
 //! `auto` picks wgpu when a real GPU (discrete, integrated or virtual)
-//! adapter exists and the CPU engine otherwise: on a software adapter
-//! (lavapipe) the raster benchmark measured the CPU engine faster
-//! (`cargo bench -p urbangs-wgpu --bench raster`, README table).
+//! adapter exists and the CPU engine otherwise: a software adapter
+//! (lavapipe) is slower than the CPU engine at the same work
+//! (`cargo bench -p urbangs-wgpu --bench raster`; docs/benchmarks.md).
 
 use urbangs_engine::camera::Camera;
 use urbangs_engine::gaussians::Gaussians;

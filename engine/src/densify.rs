@@ -13,8 +13,9 @@
 //!   large. A hard cap bounds the model size: when the candidates would
 //!   exceed it, the ones with the largest gradients win. Background (sky)
 //!   Gaussians are never densified: the seeded sky already covers every
-//!   view at its design resolution, and letting it densify grew the sky to
-//!   73 % of the synthetic `small` city's coarse model.
+//!   view at its design resolution, so densifying it would only grow the sky
+//!   at the expense of the scene (and size SAGP's cells from the sky
+//!   sphere).
 //! * Prune: opacity below `min_opacity`, and (after the first opacity reset)
 //!   Gaussians larger than `max_screen_size` pixels on screen or than
 //!   `big_world_fraction · extent` in the world — except background (sky)

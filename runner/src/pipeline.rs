@@ -2,7 +2,7 @@
 //! global `params` and `dataset` sections, and the structural checks
 //! (unknown stage, missing input reference, bad `foreach`, cycles).
 //!
-//! Format (see the README's "Runner" section):
+//! Format (the reference is docs/pipeline.md):
 //! ```yaml
 //! params:                 # global sections, referenced as ${engine.backend}
 //!   engine: {backend: cpu}

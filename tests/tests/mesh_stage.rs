@@ -118,9 +118,9 @@ fn fused_mesh_lies_on_the_synthetic_city() {
         stats["blocks"],
         median / voxel
     );
-    // A 100-iteration coarse model is rough (measured: 2.1 voxels on
-    // 2-core CI); a wrong frame, a flipped depth or an unmasked background
-    // puts the median many voxels off.
+    // A 100-iteration coarse model is rough, so the bound is loose; a wrong
+    // frame, a flipped depth or an unmasked background puts the median many
+    // voxels off.
     assert!(
         median < 3.0 * voxel,
         "median vertex→GT distance {median} is more than 3 voxels ({voxel})"

@@ -1,8 +1,8 @@
 //! The trainer on the `tiny` synthetic city (built in memory from the
 //! engine, at half resolution so a run takes seconds, with the sky
 //! Gaussians the train stage adds in coarse mode, unseen directions filled
-//! within 60°): a 1500-iteration run reaches the 22 dB test-PSNR
-//! floor, and the UrbanGS regulariser gives better geometry than RGB-only
+//! within 60°): a 1500-iteration run reaches a 22 dB test-PSNR floor, and
+//! the UrbanGS regulariser gives better geometry than RGB-only
 //! training of the same length (the paper's claim, measured against the
 //! exact depth, at 500 iterations).
 
@@ -105,19 +105,16 @@ fn regulariser_fits_the_views_and_beats_rgb_only_geometry() {
         err_full < 0.8 * err_rgb,
         "regulariser: median depth error {err_full} m, RGB-only {err_rgb} m"
     );
-    // Views without sky are reconstructed by both. Measured (500 iterations
-    // at half resolution, sky on and filled, the sky not densified): the
-    // weaker of the two runs scores 18.6 / 22.9 dB; without the fill 18.8 /
-    // 22.6 dB with seed 0 and 20.3 / 22.7 dB with seed 1, so a run-to-run
-    // spread of ~2 dB. The floor catches a broken trainer, not a small
-    // regression.
+    // Views without sky are reconstructed by both. The floor sits below the
+    // run-to-run spread across seeds (docs/benchmarks.md), so it catches a
+    // broken trainer, not a small regression.
     assert!(!no_sky.is_empty());
     assert!(
         no_sky.iter().all(|&p| p >= 18.0),
         "sky-free test views: PSNR {no_sky:?}"
     );
-    // The orbit view, a third sky no training view sees: 17.9 dB regularised
-    // with the fill, 9.3 dB without it (its sky rendered black).
+    // The orbit view sees a third sky no training view sees: without the
+    // fill it renders black, so this floor checks the fill.
     assert!(!skyline.is_empty());
     assert!(
         skyline.iter().all(|&p| p >= 15.0),
@@ -125,13 +122,10 @@ fn regulariser_fits_the_views_and_beats_rgb_only_geometry() {
     );
 }
 
-/// The floor: test PSNR ≥ 22 dB on the tiny city within a CI-sized
-/// run. Measured (regularised, seed 0, 2-core AVX2 VM): 22.63 dB mean over
-/// the three test views (25.21 / 24.16 / 18.52 dB, the last the orbit view's
-/// unseen sky); seed 1 gives 22.77 dB; 500 iterations give 19.8 dB. At 1500 iterations the
-/// regulariser's depth advantage shrinks (median error 4.32 m vs 4.79 m
-/// RGB-only, against 2.87 vs 4.94 m at 500), which is why the geometry test
-/// above runs the shorter schedule.
+/// The quality floor: test PSNR ≥ 22 dB on the tiny city within a CI-sized
+/// run (the measured scores are in docs/benchmarks.md). At this length the
+/// regulariser's depth advantage over RGB-only training shrinks, which is
+/// why the geometry test above runs the shorter schedule.
 #[test]
 fn tiny_city_reaches_the_psnr_floor() {
     let (d, sky) = data();

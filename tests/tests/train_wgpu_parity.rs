@@ -1,7 +1,7 @@
 //! Training parity of the two engines: the same short run on the `tiny`
 //! synthetic city (quarter resolution, priors on, densification on), once
 //! with the CPU rasteriser and once with the wgpu one (lavapipe in CI),
-//! must reach the same test PSNR within 0.3 dB (issue #11).
+//! must reach the same test PSNR within 0.3 dB.
 //!
 //! The runs cannot be bit-identical: the GPU's float-atomic gradient sums
 //! have no fixed order, so the trajectories drift apart by rounding; what

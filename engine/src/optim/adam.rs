@@ -287,8 +287,8 @@ struct Coeffs {
     inv_sqrt_bc2: f32,
 }
 
-/// Gaussians per parallel task: one task per Gaussian drowned the update in
-/// scheduling (11 % of a training step at 100k Gaussians).
+/// Gaussians per parallel task: one task per Gaussian would drown the
+/// update in scheduling overhead.
 const UPDATE_BLOCK: usize = 1024;
 
 /// Adam on one buffer of `lr.len()` values per Gaussian; `lr[slot]` is the

@@ -11,9 +11,8 @@
 //! Height must not take part in a ground-plane partition: a drone survey's
 //! cameras fly in a thin layer far above the scene, so a camera-derived box
 //! is only metres high, every surface point lies many box heights below it,
-//! and a 3D norm would squash the whole city towards the box centre (on the
-//! tiny city by 40–85×, putting every Gaussian into the centre block of a
-//! uniform 3×3 grid).
+//! and a 3D norm would squash the whole city towards the box centre (a
+//! uniform grid would then put nearly every Gaussian in its centre block).
 
 use glam::DVec3;
 use serde::{Deserialize, Serialize};

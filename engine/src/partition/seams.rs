@@ -1,4 +1,4 @@
-//! Seamlessness check of a merged model (issue 9): does the image get worse
+//! Seamlessness check of a merged model: does the image get worse
 //! where block boundaries project into it?
 //!
 //! Every pixel's surface point (back-projected from a z-depth map) is put in

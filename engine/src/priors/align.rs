@@ -22,8 +22,8 @@
 //!   step, then a final least-squares fit on the points within `3σ`, which
 //!   removes the small bias (≈ outlier fraction × 1.345σ) that Huber's
 //!   bounded weights leave. The Huber objective is convex, so the result
-//!   does not hinge on the start. A least-median-of-squares start was tried
-//!   and dropped: on nadir views where more than half the points lie on
+//!   does not hinge on the start. A least-median-of-squares start is not
+//!   used: on nadir views where more than half the points lie on
 //!   flat ground (constant SfM inverse depth while the prior varies by its
 //!   low-frequency warp), the best LMedS line is the flat one and the fit
 //!   degenerates to a zero or negative scale.

@@ -46,7 +46,7 @@ macro_rules! named_enum {
         impl std::str::FromStr for $ty {
             type Err = $crate::priors::UnknownName;
             fn from_str(s: &str) -> Result<Self, $crate::priors::UnknownName> {
-                // Accept `_` for `-`: the issue and other tools spell them both ways.
+                // Accept `_` for `-`: users and other tools spell them both ways.
                 match s.replace('_', "-").as_str() {
                     $($name => Ok($ty::$variant),)+
                     _ => Err($crate::priors::UnknownName { what: $what, given: s.to_owned(), expected: $ty::NAMES }),

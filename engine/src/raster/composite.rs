@@ -108,7 +108,8 @@ pub struct PixelGrad {
 /// Pixels per tile row, and eight-lane chunks per row.
 const L: usize = TILE;
 const C: usize = L / W;
-// `hsum` adds the two chunks of a row first, as the old 16-lane kernels did.
+// `hsum` adds the two chunks of a row first: a fixed order, and changing it
+// would change every result by rounding.
 const _: () = assert!(C == 2);
 
 /// One tile row of per-pixel values.
@@ -202,9 +203,8 @@ impl TileRays {
 }
 
 /// How far ahead in a tile's list the kernels prefetch: entries point all
-/// over the depth-sorted array, so nearly every entry started with a cache
-/// miss (with the prefetch the forward pass of a 100k-Gaussian model takes
-/// 12 % less CPU time).
+/// over the depth-sorted array, so without it nearly every entry would start
+/// with a cache miss.
 const PREFETCH_AHEAD: usize = 4;
 
 /// Hints the CPU to load `v` into cache (no effect on results).

@@ -3,10 +3,10 @@
 //! Each operation is a fixed eight-iteration loop over an aligned array,
 //! which LLVM's straight-line (SLP) vectoriser turns into AVX instructions
 //! (SSE ones in the baseline build). Writing the kernels in these types,
-//! rather than as one long per-pixel loop left to the loop vectoriser, is
-//! what makes them vector code on every target: the loop vectoriser kept the
-//! AVX2 build of the old kernels scalar. (The SLP vectoriser still splits
-//! the forward kernel's α evaluation into two four-lane halves under AVX2.)
+//! rather than as one long per-pixel loop left to the loop vectoriser (which
+//! can give up on a long loop body and leave a build scalar), is what makes
+//! them vector code on every target. (The SLP vectoriser splits the forward
+//! kernel's α evaluation into two four-lane halves under AVX2.)
 //!
 //! Lanes are independent IEEE operations in a fixed order and nothing is
 //! fused, so every instruction set gives the same bits.

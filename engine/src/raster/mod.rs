@@ -1,5 +1,6 @@
 //! Differentiable Gaussian rasterisation: the interface every engine
-//! implements (CPU here, wgpu later) and the CPU reference engine.
+//! implements (CPU here, wgpu in `urbangs-wgpu`) and the CPU reference
+//! engine.
 //!
 //! Pipeline of one render, one module per step so a GPU engine can mirror
 //! it kernel for kernel:
