@@ -23,7 +23,6 @@ case "$which" in
 esac
 ws=${WS:-target/bench-train-$which}
 bin=${BIN:-target/release}
-lpips=${URBANGS_LPIPS_WEIGHTS:-../shared/data/lpips/alexnet_lpips_v0.1.safetensors}
 mkdir -p benchmarks/results "$ws"
 "$bin/urbangs" run "$pipeline" --workspace "$ws" --until coarse "$@"
 rec=$(ls -t "$ws"/runs/*.json | head -1)
@@ -33,7 +32,6 @@ artifact() {
 model=$(artifact coarse)
 scene=$(artifact import)
 metrics="$ws/metrics-$which"
-rm -rf "$metrics"
-"$bin/urbangs-metrics" --model "$model" --scene "$scene" --out "$metrics" \
-  --lpips-weights "$lpips" --save-renders false
+# An earlier metrics output there is replaced; LPIPS uses the built-in weights.
+"$bin/urbangs-metrics" --model "$model" --scene "$scene" --out "$metrics" --save-renders false
 python3 benchmarks/train_table.py "$which" "$model" "$metrics" | tee "benchmarks/results/train_$which.md"
