@@ -9,6 +9,8 @@
 //! every forward buffer on the device (in [`WgpuContext`]) and reads back
 //! only the parameter gradients.
 
+use std::sync::Arc;
+
 use urbangs_engine::camera::Camera;
 use urbangs_engine::gaussians::Gaussians;
 use urbangs_engine::image::ImageF32;
@@ -21,10 +23,12 @@ use urbangs_engine::raster::{
 use crate::device::GpuDevice;
 use crate::kernels::{Kernels, read_back, storage, storage_init, uniform, uniform_bytes};
 
-/// The wgpu engine on one device (pipelines compiled at construction).
+/// The wgpu engine on one device (pipelines compiled at construction;
+/// clones share them).
+#[derive(Clone)]
 pub struct WgpuRasterizer {
     dev: GpuDevice,
-    k: Kernels,
+    k: Arc<Kernels>,
     /// Caps Gaussians per parameter chunk (tests use it to exercise
     /// chunking without a multi-gigabyte scene).
     chunk_cap: usize,
@@ -88,7 +92,7 @@ impl WgpuContext {
 
 impl WgpuRasterizer {
     pub fn new(dev: GpuDevice) -> WgpuRasterizer {
-        let k = Kernels::new(&dev);
+        let k = Arc::new(Kernels::new(&dev));
         WgpuRasterizer {
             dev,
             k,

@@ -12,6 +12,9 @@ use urbangs_engine::raster::{
     CpuContext, CpuRasterizer, GaussianGrads, OutputGrads, RasterError, Rasterizer, RenderOptions,
     RenderOutputs,
 };
+use urbangs_engine::train::engine::{TrainState, TrainingEngine};
+use urbangs_engine::train::host::HostEngine;
+use urbangs_engine::train::trainer::cpu_engine;
 
 use crate::device::{GpuDevice, list_adapters};
 use crate::raster::{WgpuContext, WgpuRasterizer};
@@ -74,6 +77,17 @@ impl AnyRasterizer {
                     None if !gpus.is_empty() => wgpu(Some(gpus[0])),
                     _ => Ok(AnyRasterizer::Cpu(CpuRasterizer)),
                 }
+            }
+        }
+    }
+
+    /// The training engine on this rasteriser's engine, starting from
+    /// `state`.
+    pub fn training_engine(&self, state: TrainState) -> Box<dyn TrainingEngine> {
+        match self {
+            AnyRasterizer::Cpu(_) => cpu_engine(state),
+            AnyRasterizer::Wgpu(r) => {
+                Box::new(HostEngine::new(r.as_ref().clone(), self.describe(), state))
             }
         }
     }

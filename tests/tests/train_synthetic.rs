@@ -9,7 +9,6 @@
 mod train_support;
 
 use urbangs_engine::densify::{BackgroundSphere, OpacityPruner};
-use urbangs_engine::raster::CpuRasterizer;
 use urbangs_engine::train::sky::SkyLayout;
 use urbangs_engine::train::trainer::{TrainConfig, Trainer};
 use urbangs_engine::train::views::downscale;
@@ -63,7 +62,7 @@ fn train(
     let mut t = Trainer::new(cfg, d.init.clone(), None, d.extent);
     let mut pruner = OpacityPruner { ratio: 0.0 };
     while !t.done() {
-        t.step(&CpuRasterizer, &d.train, &mut pruner).unwrap();
+        t.step(&d.train, &mut pruner).unwrap();
     }
     t
 }

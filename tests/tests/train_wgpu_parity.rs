@@ -11,22 +11,26 @@ mod train_support;
 
 use urbangs_engine::densify::OpacityPruner;
 use urbangs_engine::raster::{CpuRasterizer, Rasterizer};
+use urbangs_engine::train::engine::TrainState;
+use urbangs_engine::train::host::HostEngine;
 use urbangs_engine::train::trainer::{TrainConfig, Trainer};
 use urbangs_engine::train::views::downscale;
 use urbangs_wgpu::{WgpuRasterizer, test_device};
 
 const ITERATIONS: u64 = 200;
 
-fn train<R: Rasterizer>(raster: &R, d: &train_support::SynthData) -> Trainer {
+fn train<R: Rasterizer + 'static>(raster: R, d: &train_support::SynthData) -> Trainer {
     let mut cfg = TrainConfig {
         iterations: ITERATIONS,
         ..TrainConfig::default()
     };
     cfg.densify.max_gaussians = 6000;
-    let mut t = Trainer::new(cfg, d.init.clone(), None, d.extent);
+    let state = TrainState::new(cfg.adam, d.init.clone(), None);
+    let engine = Box::new(HostEngine::new(raster, "under test", state));
+    let mut t = Trainer::with_engine(cfg, engine, d.extent);
     let mut pruner = OpacityPruner { ratio: 0.0 };
     while !t.done() {
-        t.step(raster, &d.train, &mut pruner).unwrap();
+        t.step(&d.train, &mut pruner).unwrap();
     }
     t
 }
@@ -40,10 +44,10 @@ fn wgpu_training_reaches_the_cpu_psnr() {
     d.test = d.test.iter().map(|v| downscale(v, 4)).collect();
 
     let t0 = std::time::Instant::now();
-    let cpu_run = train(&CpuRasterizer, &d);
+    let cpu_run = train(CpuRasterizer, &d);
     let cpu_s = t0.elapsed().as_secs_f64();
     let t0 = std::time::Instant::now();
-    let gpu_run = train(&gpu, &d);
+    let gpu_run = train(gpu, &d);
     let gpu_s = t0.elapsed().as_secs_f64();
 
     // Both models are scored by the same (CPU) renderer.
@@ -52,8 +56,8 @@ fn wgpu_training_reaches_the_cpu_psnr() {
     eprintln!(
         "{ITERATIONS} iterations: test PSNR cpu {cpu_psnr:.3} dB ({} Gaussians, {cpu_s:.1} s), \
          wgpu {gpu_psnr:.3} dB ({} Gaussians, {gpu_s:.1} s)",
-        cpu_run.model.len(),
-        gpu_run.model.len()
+        cpu_run.engine.len(),
+        gpu_run.engine.len()
     );
     assert!(
         (cpu_psnr - gpu_psnr).abs() <= 0.3,

@@ -1,7 +1,9 @@
 //! One training run as a resumable state machine: [`Trainer::step`] does one
-//! 3DGS iteration (pick a view, render, objective, backward, Adam, density
-//! control, pruning hooks) and [`Trainer::checkpoint`] / [`Trainer::resume`]
-//! turn the complete state into bytes and back.
+//! 3DGS iteration (pick a view, a [`TrainingEngine`] step — render,
+//! objective, backward, Adam —, density control, pruning hooks on schedule)
+//! and [`Trainer::checkpoint`] / [`Trainer::resume`] turn the complete
+//! state into bytes and back. The trainer owns the schedules, the RNG, the
+//! view order and the loss curve; the engine owns the per-Gaussian state.
 //!
 //! Everything that influences later iterations — parameters, Adam moments,
 //! densification statistics, the RNG (stream position), the shuffled view
@@ -18,24 +20,26 @@
 //! step, which then skips the re-created tensors; stepping first keeps the
 //! gradients aligned with the Gaussians they belong to.
 
+use std::borrow::Cow;
+
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{self, Buffer, CheckpointError};
+use super::engine::{StepInput, TrainState, TrainingEngine};
+use super::host::HostEngine;
 use crate::camera::Camera;
 use crate::densify::{
-    self, DensifyConfig, DensifyReport, DensifySchedule, DensifyStats, PruneSchedule, PruneScorer,
+    DensifyConfig, DensifyReport, DensifySchedule, DensifyStats, PruneSchedule, PruneScorer,
     Visibility,
 };
 use crate::gaussians::Gaussians;
 use crate::image::ImageF32;
-use crate::loss::objective::{
-    self, ActiveTerms, LossConfig, LossError, LossInputs, LossTerms, Priors,
-};
-use crate::optim::adam::{Moments, NonFinite};
-use crate::optim::{Adam, AdamConfig, GradRefs, OptimConfig};
-use crate::raster::{GaussianGrads, OutputGrads, RasterError, Rasterizer, RenderOptions};
+use crate::loss::objective::{ActiveTerms, LossConfig, LossError, LossTerms};
+use crate::optim::adam::Moments;
+use crate::optim::{Adam, AdamConfig, OptimConfig};
+use crate::raster::{CpuRasterizer, RasterError, RenderOptions};
 
 /// A training view: the photograph, its camera and optional priors/mask.
 #[derive(Clone, Debug)]
@@ -176,6 +180,9 @@ pub enum TrainError {
     },
     #[error("training needs at least one view")]
     NoViews,
+    /// A device engine failed outside a step (density control, download).
+    #[error("training engine: {0}")]
+    Engine(String),
     #[error("the model has no Gaussians to train")]
     Empty,
     #[error(transparent)]
@@ -193,37 +200,47 @@ pub struct Trainer {
     pub extent: f64,
     /// Completed iterations.
     pub iteration: u64,
-    pub model: Gaussians,
-    pub adam: Adam,
-    pub stats: DensifyStats,
-    /// Gaussians that are rendered but not optimised (block refinement).
-    pub frozen: Vec<bool>,
+    /// Owns the per-Gaussian state (parameters, moments, statistics).
+    pub engine: Box<dyn TrainingEngine>,
+    /// The model's stored SH degree (the active one rises to it).
+    pub sh_degree: u32,
     pub rng: ChaCha8Rng,
     /// Views left in the current epoch, popped from the back.
     pub view_stack: Vec<u32>,
     pub curve: Vec<CurvePoint>,
+    /// Host↔device bytes of the steady-state steps, and their count.
+    transfer: (u64, u64),
 }
 
 impl Trainer {
-    /// A fresh run from `model`; `frozen` marks Gaussians kept fixed.
+    /// A fresh run from `model` on the CPU engine; `frozen` marks
+    /// Gaussians kept fixed.
     pub fn new(
         config: TrainConfig,
         model: Gaussians,
         frozen: Option<Vec<bool>>,
         extent: f64,
     ) -> Trainer {
-        let n = model.len();
+        let state = TrainState::new(config.adam, model, frozen);
+        Trainer::with_engine(config, cpu_engine(state), extent)
+    }
+
+    /// A fresh run on `engine` (which holds the starting state).
+    pub fn with_engine(
+        config: TrainConfig,
+        engine: Box<dyn TrainingEngine>,
+        extent: f64,
+    ) -> Trainer {
         Trainer {
-            adam: Adam::new(config.adam, &model),
-            stats: DensifyStats::new(n),
-            frozen: frozen.unwrap_or_else(|| vec![false; n]),
+            sh_degree: engine.sh_degree(),
+            engine,
             rng: ChaCha8Rng::seed_from_u64(config.seed),
             view_stack: Vec::new(),
             curve: Vec::new(),
             iteration: 0,
             extent,
-            model,
             config,
+            transfer: (0, 0),
         }
     }
 
@@ -234,7 +251,7 @@ impl Trainer {
     /// Render settings at the current iteration.
     pub fn render_options(&self, iteration: u64) -> RenderOptions {
         RenderOptions {
-            sh_degree: Some(self.config.optim.sh_degree(iteration, self.model.sh_degree)),
+            sh_degree: Some(self.config.optim.sh_degree(iteration, self.sh_degree)),
             background: self.config.background,
             ..RenderOptions::default()
         }
@@ -253,198 +270,107 @@ impl Trainer {
     }
 
     /// One iteration. `pruner` decides what the pruning hook removes.
-    pub fn step<R: Rasterizer>(
+    pub fn step(
         &mut self,
-        raster: &R,
         views: &[TrainView],
         pruner: &mut dyn PruneScorer,
     ) -> Result<StepReport, TrainError> {
         if views.is_empty() {
             return Err(TrainError::NoViews);
         }
-        if self.model.is_empty() {
+        if self.engine.is_empty() {
             return Err(TrainError::Empty);
         }
         let it = self.iteration + 1;
         let cfg = self.config.clone();
-        let lr = cfg.optim.rates(it, cfg.iterations, self.extent);
         let vi = self.next_view(views.len());
         let view = &views[vi];
-        let name = || view.name.clone();
-        let options = self.render_options(it);
-        let (out, ctx) = raster
-            .forward(&self.model, &view.camera, &options)
-            .map_err(|source| TrainError::Raster {
-                iteration: it,
-                view: name(),
-                source,
-            })?;
-        let loss = objective::evaluate(
-            &cfg.loss,
-            &LossInputs {
-                rgb: &out.rgb,
-                alpha: &out.alpha,
-                depth: &out.depth,
-                normal: &out.normal,
-                target: &view.image,
-                intrinsics: &view.camera.intrinsics,
-                mask: view.mask.as_deref(),
-                priors: Priors {
-                    normal: view.prior_normal.as_ref(),
-                    inv_depth: view.prior_inv_depth.as_ref(),
-                },
-                geometry: it > cfg.geometry_from_iteration(),
-                log_scales: Some(&self.model.log_scales),
-            },
-        )
-        .map_err(|source| TrainError::Loss {
+        let schedule = cfg.densify_schedule();
+        let gather = cfg.densify_enabled && schedule.gathering(it);
+        let densify_now = gather && schedule.densify_at(it);
+        let reset_now = gather && schedule.reset_at(it);
+        let prune_now = cfg.prune.iterations(cfg.iterations).contains(&it);
+        let curve_now = it.is_multiple_of(cfg.curve_every.max(1)) || it == cfg.iterations;
+        let bytes_before = self.engine.transferred_bytes();
+        let out = self.engine.step(&StepInput {
             iteration: it,
-            view: name(),
-            source,
+            view_index: vi,
+            view,
+            options: self.render_options(it),
+            rates: cfg.optim.rates(it, cfg.iterations, self.extent),
+            loss: cfg.loss,
+            geometry: it > cfg.geometry_from_iteration(),
+            gather,
+            want_psnr: curve_now,
         })?;
-        if !loss.terms.total.is_finite() {
-            return Err(TrainError::NonFiniteLoss {
-                iteration: it,
-                view: name(),
-                value: loss.terms.total,
-            });
-        }
-        let mut grads: GaussianGrads = raster
-            .backward(
-                &self.model,
-                &ctx,
-                &OutputGrads {
-                    rgb: Some(loss.grad_rgb),
-                    alpha: None,
-                    depth: loss.grad_depth,
-                    normal: loss.grad_normal,
-                },
-            )
-            .map_err(|source| TrainError::Raster {
-                iteration: it,
-                view: name(),
-                source,
-            })?;
-        if let Some(g) = &loss.grad_log_scales {
-            for (a, b) in grads.log_scales.iter_mut().zip(g) {
-                *a += b;
-            }
-        }
-        self.adam
-            .step(
-                &mut self.model,
-                &GradRefs {
-                    means: &grads.means,
-                    log_scales: &grads.log_scales,
-                    quats: &grads.quats,
-                    opacity_logits: &grads.opacity_logits,
-                    sh: &grads.sh,
-                },
-                &lr,
-                Some(&self.frozen),
-            )
-            .map_err(|NonFinite { group, gaussian }| TrainError::NonFinite {
-                iteration: it,
-                view: name(),
-                what: "gradient",
-                group: group.name(),
-                gaussian,
-            })?;
-        if let Some((group, gaussian)) = first_non_finite(&self.model) {
-            return Err(TrainError::NonFinite {
-                iteration: it,
-                view: name(),
-                what: "parameter after the update",
-                group,
-                gaussian,
-            });
-        }
 
         // Density control.
-        let schedule = cfg.densify_schedule();
         let mut densified = None;
-        let mut opacity_reset = false;
-        if cfg.densify_enabled && schedule.gathering(it) {
-            self.stats.add_view(
-                &grads.means2d,
-                &out.stats.radii,
-                view.camera.intrinsics.width,
-                view.camera.intrinsics.height,
-            );
-            if schedule.densify_at(it) {
-                densified = Some(densify::densify_and_prune(
-                    &mut self.model,
-                    &mut self.adam,
-                    &mut self.stats,
-                    Some(&mut self.frozen),
-                    &cfg.densify,
-                    self.extent as f32,
-                    schedule.prune_big(it),
-                    &mut self.rng,
-                ));
-            }
-            if schedule.reset_at(it) {
-                densify::reset_opacity(
-                    &mut self.model,
-                    &mut self.adam,
-                    Some(&self.frozen),
-                    cfg.opacity_reset_value,
-                );
-                opacity_reset = true;
-            }
+        if densify_now {
+            densified = Some(self.engine.densify_and_prune(
+                &cfg.densify,
+                self.extent as f32,
+                schedule.prune_big(it),
+                &mut self.rng,
+            )?);
+        }
+        if reset_now {
+            self.engine.reset_opacity(cfg.opacity_reset_value)?;
         }
 
         // Pruning hook.
         let mut pruned = None;
-        if cfg.prune.iterations(cfg.iterations).contains(&it) {
-            let visibility = self.visibility(raster, views, it)?;
-            let mut keep = pruner.keep(&self.model, &visibility);
-            for (k, &f) in keep.iter_mut().zip(&self.frozen) {
+        if prune_now {
+            let visibility = self.visibility(views, it)?;
+            let state = self.engine.state()?;
+            let mut keep = pruner.keep(&state.model, &visibility);
+            for (k, &f) in keep.iter_mut().zip(&state.frozen) {
                 *k |= f;
             }
-            pruned = Some(densify::remove(
-                &mut self.model,
-                &mut self.adam,
-                &mut self.stats,
-                Some(&mut self.frozen),
-                &keep,
-            ));
+            drop(state);
+            pruned = Some(self.engine.prune(&keep)?);
         }
 
         self.iteration = it;
-        if it.is_multiple_of(cfg.curve_every.max(1)) || it == cfg.iterations {
-            // Shapes were checked by the loss; 1e-12 keeps JSON finite.
-            let mse = crate::metrics::psnr::mse(&out.rgb, &view.image).unwrap_or(1.0);
+        let steady = !(densify_now || reset_now || prune_now || curve_now || out.uploaded_view);
+        if steady && let (Some(a), Some(b)) = (bytes_before, self.engine.transferred_bytes()) {
+            self.transfer.0 += b - a;
+            self.transfer.1 += 1;
+        }
+        if curve_now {
             self.curve.push(CurvePoint {
                 iteration: it,
-                gaussians: self.model.len(),
-                terms: loss.terms,
-                psnr: crate::metrics::psnr::psnr_from_mse(mse.max(1e-12)),
+                gaussians: self.engine.len(),
+                terms: out.terms,
+                psnr: out.psnr.unwrap_or(0.0),
             });
         }
         Ok(StepReport {
             iteration: it,
             view: vi,
-            terms: loss.terms,
-            active: loss.active,
-            gaussians: self.model.len(),
+            terms: out.terms,
+            active: out.active,
+            gaussians: self.engine.len(),
             densified,
-            opacity_reset,
+            opacity_reset: reset_now,
             pruned,
         })
     }
 
+    /// Mean host↔device bytes of the steps that were not densification,
+    /// opacity-reset, pruning, loss-curve or view-upload steps; `None` on
+    /// an engine without a device or before such a step.
+    pub fn transfer_bytes_per_step(&self) -> Option<f64> {
+        (self.transfer.1 > 0).then(|| self.transfer.0 as f64 / self.transfer.1 as f64)
+    }
+
     /// Per-Gaussian hits and `Σ αT` over all training views (forward only),
     /// what pruning scorers read.
-    pub fn visibility<R: Rasterizer>(
-        &self,
-        raster: &R,
-        views: &[TrainView],
-        it: u64,
-    ) -> Result<Visibility, TrainError> {
+    pub fn visibility(&mut self, views: &[TrainView], it: u64) -> Result<Visibility, TrainError> {
         let options = self.render_options(it);
         let cameras: Vec<&Camera> = views.iter().map(|v| &v.camera).collect();
-        crate::sagp::visibility::accumulate(raster, &self.model, &cameras, &options, |_, _| {})
+        self.engine
+            .visibility(&cameras, &options)
             .map_err(|e| TrainError::Raster {
                 iteration: it,
                 view: views[e.index].name.clone(),
@@ -452,30 +378,37 @@ impl Trainer {
             })
     }
 
+    /// The engine's whole state in host memory (a download on a device
+    /// engine).
+    pub fn state(&self) -> Result<Cow<'_, TrainState>, TrainError> {
+        self.engine.state()
+    }
+
     /// The Gaussians this run owns (all but the frozen ones).
-    pub fn owned_model(&self) -> Gaussians {
-        let idx: Vec<usize> = (0..self.model.len()).filter(|&i| !self.frozen[i]).collect();
-        self.model.select(&idx)
+    pub fn owned_model(&self) -> Result<Gaussians, TrainError> {
+        Ok(self.state()?.owned_model())
     }
 
     /// The complete state as bytes. `inputs` identifies the data the run
     /// trains on (e.g. input artifact hashes) and is checked on resume.
-    pub fn checkpoint(&self, inputs: &str) -> Vec<u8> {
+    pub fn checkpoint(&self, inputs: &str) -> Result<Vec<u8>, TrainError> {
+        let state = self.state()?;
         let meta = Meta {
             config: self.config.clone(),
             inputs: inputs.to_string(),
             extent: self.extent,
             iteration: self.iteration,
-            sh_degree: self.model.sh_degree,
-            adam_step: self.adam.step,
+            sh_degree: state.model.sh_degree,
+            adam_step: state.adam.step,
             rng_seed: self.rng.get_seed(),
             rng_stream: self.rng.get_stream(),
             rng_word_pos: split_u128(self.rng.get_word_pos()),
             curve: self.curve.clone(),
+            transfer: self.transfer,
         };
-        let m = &self.model;
-        let a = &self.adam;
-        let s = &self.stats;
+        let m = &state.model;
+        let a = &state.adam;
+        let s = &state.stats;
         let mut buffers: Vec<(&str, Buffer)> = vec![
             ("means", Buffer::F32(m.means.clone())),
             ("log_scales", Buffer::F32(m.log_scales.clone())),
@@ -496,14 +429,25 @@ impl Trainer {
         buffers.push(("stats.grad_accum", Buffer::F32(s.grad_accum.clone())));
         buffers.push(("stats.denom", Buffer::U32(s.denom.clone())));
         buffers.push(("stats.max_radii", Buffer::F32(s.max_radii.clone())));
-        buffers.push(("frozen", Buffer::Bool(self.frozen.clone())));
+        buffers.push(("frozen", Buffer::Bool(state.frozen.clone())));
         buffers.push(("view_stack", Buffer::U32(self.view_stack.clone())));
-        checkpoint::encode(&meta, &buffers)
+        Ok(checkpoint::encode(&meta, &buffers))
     }
 
-    /// Rebuilds a run from [`Trainer::checkpoint`] bytes, refusing one taken
-    /// with other parameters or inputs.
+    /// Rebuilds a run on the CPU engine from [`Trainer::checkpoint`] bytes,
+    /// refusing one taken with other parameters or inputs.
     pub fn resume(config: &TrainConfig, inputs: &str, bytes: &[u8]) -> Result<Trainer, TrainError> {
+        Trainer::resume_with(config, inputs, bytes, |state| Ok(cpu_engine(state)))
+    }
+
+    /// [`Trainer::resume`] on the engine `open` builds from the
+    /// checkpoint's state.
+    pub fn resume_with(
+        config: &TrainConfig,
+        inputs: &str,
+        bytes: &[u8],
+        open: impl FnOnce(TrainState) -> Result<Box<dyn TrainingEngine>, TrainError>,
+    ) -> Result<Trainer, TrainError> {
         let (meta, buffers): (Meta, _) = checkpoint::decode(bytes)?;
         if &meta.config != config {
             return Err(TrainError::Mismatch("parameters differ".into()));
@@ -597,10 +541,7 @@ impl Trainer {
         let mut rng = ChaCha8Rng::from_seed(meta.rng_seed);
         rng.set_stream(meta.rng_stream);
         rng.set_word_pos(join_u128(meta.rng_word_pos));
-        Ok(Trainer {
-            config: meta.config,
-            extent: meta.extent,
-            iteration: meta.iteration,
+        let engine = open(TrainState {
             model,
             adam,
             stats: DensifyStats {
@@ -609,11 +550,24 @@ impl Trainer {
                 max_radii,
             },
             frozen,
+        })?;
+        Ok(Trainer {
+            config: meta.config,
+            extent: meta.extent,
+            iteration: meta.iteration,
+            sh_degree: meta.sh_degree,
+            engine,
             rng,
             view_stack,
             curve: meta.curve,
+            transfer: meta.transfer,
         })
     }
+}
+
+/// The CPU engine (the reference) on `state`.
+pub fn cpu_engine(state: TrainState) -> Box<dyn TrainingEngine> {
+    Box::new(HostEngine::new(CpuRasterizer, "cpu", state))
 }
 
 #[derive(Serialize, Deserialize)]
@@ -628,6 +582,10 @@ struct Meta {
     rng_stream: u64,
     rng_word_pos: [u64; 2],
     curve: Vec<CurvePoint>,
+    /// Steady-state transfer bytes and steps so far (absent in checkpoints
+    /// of runs that did not count them).
+    #[serde(default)]
+    transfer: (u64, u64),
 }
 
 fn adam_name(group: &str, which: char) -> &'static str {
@@ -682,7 +640,7 @@ mod tests {
     use super::*;
     use crate::camera::{Intrinsics, Pose};
     use crate::densify::OpacityPruner;
-    use crate::raster::CpuRasterizer;
+    use crate::raster::Rasterizer;
     use crate::train::init;
     use glam::{DMat3, DVec3};
 
@@ -764,7 +722,7 @@ mod tests {
     fn run(trainer: &mut Trainer, views: &[TrainView], until: u64) {
         let mut pruner = OpacityPruner { ratio: 0.05 };
         while trainer.iteration < until {
-            trainer.step(&CpuRasterizer, views, &mut pruner).unwrap();
+            trainer.step(views, &mut pruner).unwrap();
         }
     }
 
@@ -776,8 +734,14 @@ mod tests {
         let first = t.curve.first().unwrap().terms.rgb;
         let last = t.curve.last().unwrap().terms.rgb;
         assert!(last < 0.7 * first, "rgb loss {first} -> {last}");
-        assert_eq!(t.model.len(), t.adam.len());
-        assert_eq!(t.model.len(), t.stats.len());
+        let s = t.state().unwrap();
+        assert_eq!(s.model.len(), s.adam.len());
+        assert_eq!(s.model.len(), s.stats.len());
+        assert_eq!(
+            t.transfer_bytes_per_step(),
+            None,
+            "the CPU engine has no device"
+        );
     }
 
     #[test]
@@ -789,12 +753,14 @@ mod tests {
 
         let mut first = Trainer::new(cfg.clone(), start, None, 4.0);
         run(&mut first, &views, 23);
-        let bytes = first.checkpoint("inputs-v1");
+        let bytes = first.checkpoint("inputs-v1").unwrap();
         drop(first);
         let mut resumed = Trainer::resume(&cfg, "inputs-v1", &bytes).unwrap();
         run(&mut resumed, &views, 60);
-        assert_eq!(resumed.model, straight.model);
-        assert_eq!(resumed.adam, straight.adam);
+        let (r, s) = (resumed.state().unwrap(), straight.state().unwrap());
+        assert_eq!(r.model, s.model);
+        assert_eq!(r.adam, s.adam);
+        assert_eq!(r.stats, s.stats);
         assert_eq!(resumed.curve, straight.curve);
 
         let other = TrainConfig {
@@ -816,8 +782,13 @@ mod tests {
         let (views, start) = scene();
         let mut t = Trainer::new(config(20), start, None, 4.0);
         run(&mut t, &views, 3);
-        t.model.log_scales[3 * 5 + 1] = f32::NAN;
-        let err = t.step(&CpuRasterizer, &views, &mut OpacityPruner { ratio: 0.0 });
+        let bytes = t.checkpoint("in").unwrap();
+        let mut t = Trainer::resume_with(&t.config, "in", &bytes, |mut state| {
+            state.model.log_scales[3 * 5 + 1] = f32::NAN;
+            Ok(cpu_engine(state))
+        })
+        .unwrap();
+        let err = t.step(&views, &mut OpacityPruner { ratio: 0.0 });
         let msg = err.expect_err("NaN must stop training").to_string();
         assert!(msg.contains("iteration 4"), "{msg}");
         assert!(
@@ -835,8 +806,9 @@ mod tests {
         let mut t = Trainer::new(config(30), start.clone(), Some(frozen), 4.0);
         run(&mut t, &views, 30);
         let kept: Vec<usize> = (0..n).filter(|i| i % 2 == 0).collect();
-        let frozen_now: Vec<usize> = (0..t.model.len()).filter(|&i| t.frozen[i]).collect();
-        assert_eq!(t.model.select(&frozen_now), start.select(&kept));
-        assert_eq!(t.owned_model().len(), t.model.len() - kept.len());
+        let s = t.state().unwrap();
+        let frozen_now: Vec<usize> = (0..s.model.len()).filter(|&i| s.frozen[i]).collect();
+        assert_eq!(s.model.select(&frozen_now), start.select(&kept));
+        assert_eq!(t.owned_model().unwrap().len(), s.model.len() - kept.len());
     }
 }

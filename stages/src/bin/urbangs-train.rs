@@ -24,6 +24,7 @@ use urbangs_engine::loss::ssim::{SsimConvention, ssim};
 use urbangs_engine::raster::{Rasterizer, RenderOptions};
 use urbangs_engine::sagp::hook::ScorePruner;
 use urbangs_engine::sagp::{PruneMethod, PruneRule};
+use urbangs_engine::train::engine::TrainState;
 use urbangs_engine::train::init;
 use urbangs_engine::train::sky::{self, SkyLayout, SkySphere};
 use urbangs_engine::train::trainer::{TrainConfig, TrainView, Trainer};
@@ -575,13 +576,19 @@ impl Stage for Train {
         let ckpt_path: PathBuf = ctx.work_dir().join("checkpoint.bin");
         let mut trainer = match std::fs::read(&ckpt_path) {
             Ok(bytes) => {
-                let t = Trainer::resume(&cfg, &inputs_id, &bytes)
-                    .with_context(|| format!("resuming from {}", ckpt_path.display()))?;
+                let t = Trainer::resume_with(&cfg, &inputs_id, &bytes, |s| {
+                    Ok(raster.training_engine(s))
+                })
+                .with_context(|| format!("resuming from {}", ckpt_path.display()))?;
                 ctx.events
                     .info(format!("resuming from iteration {}", t.iteration));
                 t
             }
-            Err(_) => Trainer::new(cfg.clone(), model, frozen, extent),
+            Err(_) => Trainer::with_engine(
+                cfg.clone(),
+                raster.training_engine(TrainState::new(cfg.adam, model, frozen)),
+                extent,
+            ),
         };
 
         let method: PruneMethod = p.prune_method.parse()?;
@@ -593,7 +600,7 @@ impl Stage for Train {
         let abort_at = abort_at();
         let mut window = (Instant::now(), trainer.iteration);
         while !trainer.done() {
-            let r = trainer.step(&raster, &train, &mut scorer)?;
+            let r = trainer.step(&train, &mut scorer)?;
             let active = r.active.describe();
             match active_seen.iter_mut().find(|(a, _)| *a == active) {
                 Some((_, n)) => *n += 1,
@@ -634,14 +641,14 @@ impl Stage for Train {
                 ];
                 let psnr;
                 if p.test_every > 0 && r.iteration % p.test_every == 0 && !test.is_empty() {
-                    psnr = evaluate(&raster, &trainer.model, &test, cfg.background)?.0;
+                    psnr = evaluate(&raster, &trainer.state()?.model, &test, cfg.background)?.0;
                     metrics.push(("test_psnr", psnr));
                 }
                 ctx.events
                     .progress(r.iteration, cfg.iterations, "iterations", &metrics);
             }
             if p.checkpoint_every > 0 && r.iteration % p.checkpoint_every == 0 && !trainer.done() {
-                write_atomic(&ckpt_path, &trainer.checkpoint(&inputs_id))?;
+                write_atomic(&ckpt_path, &trainer.checkpoint(&inputs_id)?)?;
             }
             if abort_at == Some(r.iteration) {
                 ctx.events.warn(format!(
@@ -661,22 +668,23 @@ impl Stage for Train {
         }
 
         // Outputs: the owned Gaussians (refine) or the whole model.
+        let state = trainer.state()?;
         let out_model = match &block {
             Some((plan, j)) => {
-                let keep: Vec<usize> = (0..trainer.model.len())
+                let keep: Vec<usize> = (0..state.model.len())
                     .filter(|&i| {
-                        !trainer.frozen[i]
+                        !state.frozen[i]
                             && plan
                                 .layout
-                                .block_of(glam::Vec3::from_array(trainer.model.mean(i)).as_dvec3())
+                                .block_of(glam::Vec3::from_array(state.model.mean(i)).as_dvec3())
                                 == *j
                     })
                     .collect();
-                trainer.model.select(&keep)
+                state.model.select(&keep)
             }
-            None => trainer.owned_model(),
+            None => state.owned_model(),
         };
-        let (test_psnr, test_ssim) = evaluate(&raster, &trainer.model, &test, cfg.background)?;
+        let (test_psnr, test_ssim) = evaluate(&raster, &state.model, &test, cfg.background)?;
         let wall = started.elapsed().as_secs_f64();
         let info = json!({
             "mode": p.mode,
@@ -693,7 +701,7 @@ impl Stage for Train {
             "iterations_per_s": cfg.iterations as f64 / wall,
             "peak_rss_bytes": peak_rss_bytes(),
             "final_gaussians": out_model.len(),
-            "trained_gaussians": trainer.model.len(),
+            "trained_gaussians": state.model.len(),
             "test_psnr": test_psnr,
             "test_ssim": test_ssim,
             "test_views": test.len(),

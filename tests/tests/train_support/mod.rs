@@ -142,10 +142,11 @@ pub fn mean_psnr(trainer: &Trainer, views: &[TrainView]) -> f64 {
         background: trainer.config.background,
         ..RenderOptions::default()
     };
+    let state = trainer.state().unwrap();
     let mut sum = 0.0;
     for v in views {
         let (out, _) = CpuRasterizer
-            .forward(&trainer.model, &v.camera, &opts)
+            .forward(&state.model, &v.camera, &opts)
             .unwrap();
         let mse: f64 = out
             .rgb
@@ -167,10 +168,11 @@ pub fn median_depth_error(trainer: &Trainer, views: &[TrainView], gt: &[Vec<f32>
         background: trainer.config.background,
         ..RenderOptions::default()
     };
+    let state = trainer.state().unwrap();
     let mut errs = Vec::new();
     for (v, g) in views.iter().zip(gt) {
         let (out, _) = CpuRasterizer
-            .forward(&trainer.model, &v.camera, &opts)
+            .forward(&state.model, &v.camera, &opts)
             .unwrap();
         for (p, &z) in g.iter().enumerate() {
             if z > 0.0 && out.alpha.data[p] > 0.5 {
