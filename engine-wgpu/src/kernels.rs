@@ -29,7 +29,7 @@ pub(crate) struct Kernel {
 /// `F32_ATOMIC` into the atomic's scalar type: native `atomic<f32>` when
 /// the device has SHADER_FLOAT32_ATOMIC, else a compare-exchange loop on
 /// `atomic<u32>` holding the float's bits.
-fn expand_atomics(src: &str, native: bool) -> String {
+pub(crate) fn expand_atomics(src: &str, native: bool) -> String {
     let mut out = String::with_capacity(src.len() + 512);
     for line in src.lines() {
         if let Some(name) = line
@@ -55,7 +55,7 @@ fn expand_atomics(src: &str, native: bool) -> String {
 }
 
 impl Kernel {
-    fn new(dev: &GpuDevice, src: &str, entry: &str, binds: &[B]) -> Kernel {
+    pub(crate) fn new(dev: &GpuDevice, src: &str, entry: &str, binds: &[B]) -> Kernel {
         let d = &dev.device;
         let module = d.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some(entry),
@@ -136,12 +136,36 @@ impl Kernel {
         dev: &GpuDevice,
         enc: &mut wgpu::CommandEncoder,
         bufs: &[&wgpu::Buffer],
-        (x, y): (u32, u32),
+        grid: (u32, u32),
     ) {
         let bg = self.bind(dev, bufs);
+        self.dispatch_grid(enc, &bg, grid);
+    }
+
+    /// [`Kernel::run`] with a bind group made once by [`Kernel::bind`]
+    /// (the device engine's steady state creates none).
+    pub(crate) fn dispatch(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        bg: &wgpu::BindGroup,
+        groups: u32,
+    ) {
+        if groups == 0 {
+            return;
+        }
+        let x = groups.min(65535);
+        self.dispatch_grid(enc, bg, (x, groups.div_ceil(x)));
+    }
+
+    pub(crate) fn dispatch_grid(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        bg: &wgpu::BindGroup,
+        (x, y): (u32, u32),
+    ) {
         let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
         pass.set_pipeline(&self.pipeline);
-        pass.set_bind_group(0, &bg, &[]);
+        pass.set_bind_group(0, bg, &[]);
         pass.dispatch_workgroups(x, y, 1);
     }
 }

@@ -10,6 +10,8 @@
 
 pub mod device;
 mod kernels;
+pub mod link;
+pub mod loss;
 pub mod raster;
 pub mod select;
 

@@ -112,6 +112,36 @@ pub struct ActiveTerms {
 }
 
 impl ActiveTerms {
+    /// Which terms run, from the weights, which priors the view has,
+    /// whether the geometry terms are on at this iteration and whether the
+    /// model's scales are given (the one definition every engine uses).
+    pub fn plan(
+        cfg: &LossConfig,
+        normal_prior: bool,
+        inv_depth_prior: bool,
+        geometry: bool,
+        log_scales: bool,
+    ) -> ActiveTerms {
+        let geometry = geometry && (cfg.normal > 0.0 || cfg.dnormal > 0.0 || cfg.inv_depth > 0.0);
+        let inv_depth = geometry && cfg.inv_depth > 0.0 && inv_depth_prior;
+        ActiveTerms {
+            normal: geometry && cfg.normal > 0.0 && normal_prior,
+            dnormal: (geometry && cfg.dnormal > 0.0).then_some(if normal_prior {
+                DNormalTarget::Prior
+            } else {
+                DNormalTarget::SelfSupervised
+            }),
+            inv_depth,
+            confidence: inv_depth && cfg.confidence.enabled,
+            flatten: cfg.flatten > 0.0 && log_scales,
+        }
+    }
+
+    /// Whether any geometry term runs.
+    pub fn geometry(&self) -> bool {
+        self.normal || self.dnormal.is_some() || self.inv_depth
+    }
+
     /// A short human-readable list, e.g. `rgb + L_dn(self) + L_s`.
     pub fn describe(&self) -> String {
         let mut s = String::from("rgb");
@@ -260,7 +290,13 @@ pub fn evaluate(cfg: &LossConfig, inp: &LossInputs) -> Result<LossOutput, LossEr
         };
     terms.total = terms.rgb;
 
-    let mut active = ActiveTerms::default();
+    let active = ActiveTerms::plan(
+        cfg,
+        inp.priors.normal.is_some(),
+        inp.priors.inv_depth.is_some(),
+        inp.geometry,
+        inp.log_scales.is_some(),
+    );
     let mut grad_depth: Option<Vec<f32>> = None;
     let mut grad_normal: Option<Vec<f32>> = None;
     let mut confidence = None;
@@ -271,8 +307,7 @@ pub fn evaluate(cfg: &LossConfig, inp: &LossInputs) -> Result<LossOutput, LossEr
         }
     };
 
-    let geometry = inp.geometry && (cfg.normal > 0.0 || cfg.dnormal > 0.0 || cfg.inv_depth > 0.0);
-    if geometry {
+    if active.geometry() {
         let supervise: Vec<bool> = (0..w * h)
             .map(|p| {
                 inp.mask.is_none_or(|m| m[p])
@@ -283,36 +318,30 @@ pub fn evaluate(cfg: &LossConfig, inp: &LossInputs) -> Result<LossOutput, LossEr
                         .is_none_or(|d| prior_is_valid(d.data[p]))
             })
             .collect();
-        if cfg.normal > 0.0
+        if active.normal
             && let Some(prior) = inp.priors.normal
         {
             let out = normal_prior_loss(&inp.normal.data, &prior.data, &supervise);
             terms.normal = out.value;
             terms.total += cfg.normal as f64 * out.value;
             add(&mut grad_normal, &out.grad, cfg.normal);
-            active.normal = true;
         }
-        if cfg.dnormal > 0.0 {
-            let (target, kind) = match inp.priors.normal {
-                Some(prior) => (&prior.data, DNormalTarget::Prior),
-                // The rendered normal is only read here, so no gradient
-                // flows into it: the stop-gradient of the self-supervised
-                // variant.
-                None => (&inp.normal.data, DNormalTarget::SelfSupervised),
-            };
+        if active.dnormal.is_some() {
+            // The rendered normal is only read here, so no gradient flows
+            // into it: the stop-gradient of the self-supervised variant.
+            let target = inp.priors.normal.unwrap_or(inp.normal);
             let out = dnormal_loss(
                 &inp.depth.data,
                 inp.intrinsics,
                 &supervise,
-                target,
+                &target.data,
                 &supervise,
             );
             terms.dnormal = out.value;
             terms.total += cfg.dnormal as f64 * out.value;
             add(&mut grad_depth, &out.grad, cfg.dnormal);
-            active.dnormal = Some(kind);
         }
-        if cfg.inv_depth > 0.0
+        if active.inv_depth
             && let Some(prior) = inp.priors.inv_depth
         {
             let out = inverse_depth_loss(
@@ -326,20 +355,17 @@ pub fn evaluate(cfg: &LossConfig, inp: &LossInputs) -> Result<LossOutput, LossEr
             terms.inv_depth = out.loss.value;
             terms.total += cfg.inv_depth as f64 * out.loss.value;
             add(&mut grad_depth, &out.loss.grad, cfg.inv_depth);
-            active.inv_depth = true;
-            active.confidence = cfg.confidence.enabled;
             confidence = Some(ImageF32::from_vec(w, h, 1, out.confidence));
         }
     }
     let mut grad_log_scales = None;
-    if cfg.flatten > 0.0
+    if active.flatten
         && let Some(ls) = inp.log_scales
     {
         let (v, g) = flatten_loss(ls);
         terms.flatten = v;
         terms.total += cfg.flatten as f64 * v;
         grad_log_scales = Some(g.iter().map(|x| cfg.flatten * x).collect());
-        active.flatten = true;
     }
     Ok(LossOutput {
         terms,
