@@ -179,14 +179,14 @@ pub(crate) struct Kernels {
     pub raster_fwd: Kernel,
     pub raster_bwd: Kernel,
     pub project_bwd: Kernel,
-    scan_blocks: Kernel,
-    add_sums: Kernel,
-    hist: Kernel,
-    scatter: Kernel,
+    pub scan_blocks: Kernel,
+    pub add_sums: Kernel,
+    pub hist: Kernel,
+    pub scatter: Kernel,
 }
 
 /// Elements per radix-sort block (`radix.wgsl`).
-const SORT_BLOCK: u32 = 2048;
+pub(crate) const SORT_BLOCK: u32 = 2048;
 
 impl Kernels {
     pub(crate) fn new(dev: &GpuDevice) -> Kernels {

@@ -12,11 +12,16 @@ pub mod device;
 mod kernels;
 pub mod link;
 pub mod loss;
+mod model;
+mod optim;
+mod pooled;
 pub mod raster;
+pub mod resident;
 pub mod select;
 
 pub use device::{AdapterSummary, GpuDevice, list_adapters, test_device};
 pub use raster::{WgpuContext, WgpuRasterizer};
+pub use resident::DeviceEngine;
 pub use select::{AnyContext, AnyRasterizer, Backend};
 
 /// Device setup failures (render-time failures are

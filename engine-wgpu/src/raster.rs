@@ -45,15 +45,61 @@ impl std::fmt::Debug for WgpuRasterizer {
 /// Per-render constants (`Cam` in common.wgsl).
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct CamUniform {
+pub(crate) struct CamUniform {
     rot: [[f32; 4]; 3],
     trans_near: [f32; 4],
     center_grazing: [f32; 4],
     intr: [f32; 4],
     lims: [f32; 4],
     bg: [f32; 4],
-    dims: [u32; 4],
+    /// Width, height, tiles across, tiles down.
+    pub dims: [u32; 4],
     cfg: [u32; 4],
+}
+
+impl CamUniform {
+    /// A render of `n` Gaussians (`coeffs` stored, `sh_degree` active).
+    pub fn new(
+        camera: &Camera,
+        options: &RenderOptions,
+        n: usize,
+        sh_degree: u32,
+        coeffs: usize,
+    ) -> CamUniform {
+        let c = CameraF32::new(camera);
+        let (w, h) = (c.width as usize, c.height as usize);
+        let tiles = (w.div_ceil(TILE) as u32, h.div_ceil(TILE) as u32);
+        CamUniform {
+            rot: [0, 1, 2].map(|a| {
+                let col = c.rot.col(a);
+                [col.x, col.y, col.z, 0.0]
+            }),
+            trans_near: [c.trans.x, c.trans.y, c.trans.z, options.near],
+            center_grazing: [c.center.x, c.center.y, c.center.z, options.grazing_cos],
+            intr: [c.fx, c.fy, c.cx, c.cy],
+            lims: [c.lim_x.0, c.lim_x.1, c.lim_y.0, c.lim_y.1],
+            bg: [
+                options.background[0],
+                options.background[1],
+                options.background[2],
+                0.0,
+            ],
+            dims: [c.width, c.height, tiles.0, tiles.1],
+            cfg: [
+                n as u32,
+                sh_degree,
+                coeffs as u32,
+                options.median_depth as u32,
+            ],
+        }
+    }
+
+    /// The same render without the per-Gaussian hit and significance
+    /// counts (what training steps skip).
+    pub fn without_stats(mut self) -> CamUniform {
+        self.cfg[3] |= 2;
+        self
+    }
 }
 
 /// One chunk of Gaussians `[base, base + len)` and its packed parameters.
@@ -111,6 +157,10 @@ impl WgpuRasterizer {
         &self.dev
     }
 
+    pub(crate) fn kernels(&self) -> Arc<Kernels> {
+        self.k.clone()
+    }
+
     /// A storage buffer of `bytes`, or a clear error when the adapter
     /// cannot bind that much at once.
     fn buffer(&self, name: &str, bytes: u64) -> Result<wgpu::Buffer, RasterError> {
@@ -165,7 +215,7 @@ fn floats(bytes: &[u8]) -> Vec<f32> {
 }
 
 /// Bits needed to hold values `0..n`.
-fn bits_for(n: u32) -> u32 {
+pub(crate) fn bits_for(n: u32) -> u32 {
     32 - n.saturating_sub(1).leading_zeros()
 }
 
@@ -186,33 +236,13 @@ impl Rasterizer for WgpuRasterizer {
                 "{n} Gaussians exceed the engine's 32-bit indexing"
             )));
         }
-        let c = CameraF32::new(camera);
-        let (w, h) = (c.width as usize, c.height as usize);
-        let tiles = (w.div_ceil(TILE) as u32, h.div_ceil(TILE) as u32);
         let coeffs = gaussians.coeffs();
-        let cu = CamUniform {
-            rot: [0, 1, 2].map(|a| {
-                let col = c.rot.col(a);
-                [col.x, col.y, col.z, 0.0]
-            }),
-            trans_near: [c.trans.x, c.trans.y, c.trans.z, options.near],
-            center_grazing: [c.center.x, c.center.y, c.center.z, options.grazing_cos],
-            intr: [c.fx, c.fy, c.cx, c.cy],
-            lims: [c.lim_x.0, c.lim_x.1, c.lim_y.0, c.lim_y.1],
-            bg: [
-                options.background[0],
-                options.background[1],
-                options.background[2],
-                0.0,
-            ],
-            dims: [c.width, c.height, tiles.0, tiles.1],
-            cfg: [
-                n as u32,
-                sh_degree,
-                coeffs as u32,
-                options.median_depth as u32,
-            ],
-        };
+        let cu = CamUniform::new(camera, options, n, sh_degree, coeffs);
+        let (w, h) = (
+            camera.intrinsics.width as usize,
+            camera.intrinsics.height as usize,
+        );
+        let tiles = (cu.dims[2], cu.dims[3]);
         let cam = uniform_bytes(dev, bytemuck::bytes_of(&cu));
 
         let per_chunk = chunk_len(dev.max_binding(), coeffs).min(self.chunk_cap);

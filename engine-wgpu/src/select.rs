@@ -14,10 +14,11 @@ use urbangs_engine::raster::{
 };
 use urbangs_engine::train::engine::{TrainState, TrainingEngine};
 use urbangs_engine::train::host::HostEngine;
-use urbangs_engine::train::trainer::cpu_engine;
+use urbangs_engine::train::trainer::{TrainError, cpu_engine};
 
 use crate::device::{GpuDevice, list_adapters};
 use crate::raster::{WgpuContext, WgpuRasterizer};
+use crate::resident::{DeviceEngine, VIEW_CACHE_BYTES};
 
 /// What the user asked for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -81,14 +82,30 @@ impl AnyRasterizer {
         }
     }
 
-    /// The training engine on this rasteriser's engine, starting from
-    /// `state`.
-    pub fn training_engine(&self, state: TrainState) -> Box<dyn TrainingEngine> {
+    /// The training engine of this engine, starting from `state`: the
+    /// CPU engine, or the device-resident one on the wgpu device.
+    pub fn training_engine(
+        &self,
+        state: TrainState,
+    ) -> Result<Box<dyn TrainingEngine>, TrainError> {
+        Ok(match self {
+            AnyRasterizer::Cpu(_) => cpu_engine(state),
+            AnyRasterizer::Wgpu(r) => Box::new(DeviceEngine::new(r, state, VIEW_CACHE_BYTES)?),
+        })
+    }
+
+    /// The wgpu rasteriser behind a host training engine (losses, Adam and
+    /// density control on the CPU, images and gradients read back every
+    /// step): the path the device-resident engine replaced, kept for
+    /// comparisons. The CPU engine for a CPU rasteriser.
+    pub fn host_training_engine(&self, state: TrainState) -> Box<dyn TrainingEngine> {
         match self {
             AnyRasterizer::Cpu(_) => cpu_engine(state),
-            AnyRasterizer::Wgpu(r) => {
-                Box::new(HostEngine::new(r.as_ref().clone(), self.describe(), state))
-            }
+            AnyRasterizer::Wgpu(r) => Box::new(HostEngine::new(
+                r.as_ref().clone(),
+                format!("{} (host loop)", self.describe()),
+                state,
+            )),
         }
     }
 

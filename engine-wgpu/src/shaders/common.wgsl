@@ -67,6 +67,17 @@ fn tile_pixel(wid: vec3<u32>, lid3: vec3<u32>) -> TilePixel {
     return p;
 }
 
+// Whether a Gaussian with culling rectangle `rect` (pixels, inclusive) is
+// evaluated at the pixel: its rows, and the eight-pixel chunks of the tile
+// row the rectangle's columns touch — exactly the pixels the CPU engine's
+// chunked compositing evaluates (raster::composite::footprint).
+fn covers(rect: vec4<u32>, p: TilePixel) -> bool {
+    if p.py < rect.y || p.py > rect.w { return false; }
+    let x0 = p.px - p.px % TILE;
+    let chunk = (p.px - x0) / 8u;
+    return chunk >= (max(rect.x, x0) - x0) / 8u && chunk <= (min(rect.z, x0 + TILE - 1u) - x0) / 8u;
+}
+
 fn cam_rot() -> mat3x3<f32> {
     return mat3x3<f32>(cam.rot0.xyz, cam.rot1.xyz, cam.rot2.xyz);
 }

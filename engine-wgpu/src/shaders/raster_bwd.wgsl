@@ -22,7 +22,7 @@ ATOMIC_ADD(pgrad)
 
 const BATCH: u32 = 128u;
 var<workgroup> s_proj: array<vec4<f32>, 640>;
-var<workgroup> s_rows: array<vec2<u32>, 128>;
+var<workgroup> s_rect: array<vec4<u32>, 128>;
 var<workgroup> s_id: array<u32, 128>;
 var<workgroup> kmax: atomic<u32>;
 var<workgroup> s_uniform: u32;
@@ -91,15 +91,14 @@ fn raster_bwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
             let g = tile_vals[start + lo + t];
             s_id[t] = g;
             for (var c = 0u; c < 5u; c++) { s_proj[5u * t + c] = proj[5u * g + c]; }
-            s_rows[t] = rects[g].yw;
+            s_rect[t] = rects[g];
         }
         workgroupBarrier();
         for (var jj = hi - lo; jj > 0u; jj--) {
             let j = jj - 1u;
             let k1 = lo + j + 1u;
             if k1 > last { continue; }
-            let rows = s_rows[j];
-            if py < rows.x || py > rows.y { continue; }
+            if !covers(s_rect[j], pr) { continue; }
             let p0 = s_proj[5u * j];
             let p1 = s_proj[5u * j + 1u];
             let dx = p0.x - u;

@@ -3,7 +3,7 @@
 // batches; each pixel blends exactly as raster::composite::forward_tile
 // (α cap, 1/255 skip, stop before T < 1e-4, intersection depth with the
 // grazing/near fallback, median depth) and counts hits and significance
-// per Gaussian with atomics. The tile stops once every pixel is done.
+// per Gaussian with atomics (unless the render is for training). The tile stops once every pixel is done.
 
 @group(0) @binding(0) var<uniform> cam: Cam;
 @group(0) @binding(1) var<storage, read> proj: array<vec4<f32>>;
@@ -21,7 +21,7 @@ ATOMIC_ADD(sig)
 
 const BATCH: u32 = 128u;
 var<workgroup> s_proj: array<vec4<f32>, 640>;
-var<workgroup> s_rows: array<vec2<u32>, 128>;
+var<workgroup> s_rect: array<vec4<u32>, 128>;
 var<workgroup> s_id: array<u32, 128>;
 var<workgroup> n_done: atomic<u32>;
 var<workgroup> s_uniform: u32;
@@ -43,7 +43,9 @@ fn raster_fwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
              * (min(cam.dims.y, (wid.y + 1u) * TILE) - wid.y * TILE);
     let grazing = cam.center_grazing.w;
     let near = cam.trans_near.w;
-    let median = cam.cfg.w != 0u;
+    let median = (cam.cfg.w & 1u) != 0u;
+    // Training does not read hits and significance: skip their atomics.
+    let stats = (cam.cfg.w & 2u) == 0u;
 
     if t == 0u {
         atomicStore(&n_done, 0u);
@@ -67,7 +69,7 @@ fn raster_fwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
             let g = tile_vals[b + t];
             s_id[t] = g;
             for (var c = 0u; c < 5u; c++) { s_proj[5u * t + c] = proj[5u * g + c]; }
-            s_rows[t] = rects[g].yw;
+            s_rect[t] = rects[g];
         }
         if t == 0u { s_uniform = atomicLoad(&n_done); }
         let nd = workgroupUniformLoad(&s_uniform);
@@ -75,8 +77,7 @@ fn raster_fwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
         let cnt = min(BATCH, end - b);
         for (var j = 0u; j < cnt; j++) {
             if done { break; }
-            let rows = s_rows[j];
-            if py < rows.x || py > rows.y { continue; }
+            if !covers(s_rect[j], pr) { continue; }
             let p0 = s_proj[5u * j];
             let p1 = s_proj[5u * j + 1u];
             let dx = p0.x - u;
@@ -101,9 +102,11 @@ fn raster_fwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
             if median && tr > 0.5 && t_new <= 0.5 { med = d; }
             tr = t_new;
             last = b - start + j + 1u;
-            let g = s_id[j];
-            atomicAdd(&hits[g], 1u);
-            sig_add(g, w);
+            if stats {
+                let g = s_id[j];
+                atomicAdd(&hits[g], 1u);
+                sig_add(g, w);
+            }
         }
     }
     if !inside { return; }

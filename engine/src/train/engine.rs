@@ -88,9 +88,10 @@ pub struct StepOutput {
     pub active: ActiveTerms,
     /// PSNR (dB) of the rendering the loss saw, when asked for.
     pub psnr: Option<f64>,
-    /// The step moved a view's images to the engine (a cache miss), so its
-    /// transfer is not that of a steady-state step.
-    pub uploaded_view: bool,
+    /// The step did one-off work (moved a view's images to the engine,
+    /// made larger buffers), so its transfer is not that of a steady-state
+    /// step.
+    pub warm_up: bool,
 }
 
 /// A training engine (see the module documentation).

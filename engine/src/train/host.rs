@@ -165,7 +165,7 @@ impl<R: Rasterizer> TrainingEngine for HostEngine<R> {
             terms: loss.terms,
             active: loss.active,
             psnr,
-            uploaded_view: false,
+            warm_up: false,
         })
     }
 

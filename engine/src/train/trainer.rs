@@ -332,7 +332,7 @@ impl Trainer {
         }
 
         self.iteration = it;
-        let steady = !(densify_now || reset_now || prune_now || curve_now || out.uploaded_view);
+        let steady = !(densify_now || reset_now || prune_now || curve_now || out.warm_up);
         if steady && let (Some(a), Some(b)) = (bytes_before, self.engine.transferred_bytes()) {
             self.transfer.0 += b - a;
             self.transfer.1 += 1;
@@ -358,7 +358,7 @@ impl Trainer {
     }
 
     /// Mean host↔device bytes of the steps that were not densification,
-    /// opacity-reset, pruning, loss-curve or view-upload steps; `None` on
+    /// opacity-reset, pruning, loss-curve or warm-up steps; `None` on
     /// an engine without a device or before such a step.
     pub fn transfer_bytes_per_step(&self) -> Option<f64> {
         (self.transfer.1 > 0).then(|| self.transfer.0 as f64 / self.transfer.1 as f64)

@@ -576,17 +576,16 @@ impl Stage for Train {
         let ckpt_path: PathBuf = ctx.work_dir().join("checkpoint.bin");
         let mut trainer = match std::fs::read(&ckpt_path) {
             Ok(bytes) => {
-                let t = Trainer::resume_with(&cfg, &inputs_id, &bytes, |s| {
-                    Ok(raster.training_engine(s))
-                })
-                .with_context(|| format!("resuming from {}", ckpt_path.display()))?;
+                let t =
+                    Trainer::resume_with(&cfg, &inputs_id, &bytes, |s| raster.training_engine(s))
+                        .with_context(|| format!("resuming from {}", ckpt_path.display()))?;
                 ctx.events
                     .info(format!("resuming from iteration {}", t.iteration));
                 t
             }
             Err(_) => Trainer::with_engine(
                 cfg.clone(),
-                raster.training_engine(TrainState::new(cfg.adam, model, frozen)),
+                raster.training_engine(TrainState::new(cfg.adam, model, frozen))?,
                 extent,
             ),
         };
@@ -709,6 +708,7 @@ impl Stage for Train {
             "views_with_priors": with_priors,
             "config": cfg,
             "loss_curves": trainer.curve,
+            "device_transfer_bytes_per_step": trainer.transfer_bytes_per_step(),
         });
         let stats_path = ctx.out_dir().join("train_stats.json");
         std::fs::write(&stats_path, serde_json::to_string_pretty(&stats)?)
