@@ -1,7 +1,9 @@
 //! The repository's own `pipeline.yaml` trained on the wgpu engine
 //! (`--set engine.backend=wgpu`; lavapipe in CI): coarse training and the
 //! fanned-out block refinement run through the runner on the tiny city with
-//! a 2×2 partition and CI-sized iteration counts, up to the merge. Skips,
+//! a 2×2 partition and CI-sized iteration counts, up to the merge, on the
+//! device-resident engine (whose steady-state steps must move at most
+//! 4 KiB across the bus, `train_stats.json` says). Skips,
 //! loudly, without a wgpu adapter unless `URBANGS_REQUIRE_ADAPTER=1`.
 
 mod runner_common;
@@ -63,6 +65,20 @@ fn default_pipeline_trains_on_the_wgpu_engine() {
                 dir.display()
             );
         }
+    }
+    // The device-resident engine's steady-state steps move a few scalars.
+    for dir in env.artifacts("coarse") {
+        let stats: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("train_stats.json")).unwrap())
+                .unwrap();
+        let bytes = stats["device_transfer_bytes_per_step"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{}: no transfer count: {stats}", dir.display()));
+        assert!(
+            bytes > 0.0 && bytes <= 4096.0,
+            "{}: {bytes} bytes per steady-state step",
+            dir.display()
+        );
     }
     assert!(!env.artifacts("merge").is_empty(), "no merged model");
 }
