@@ -21,11 +21,15 @@ use urbangs_wgpu::{DeviceEngine, WgpuRasterizer, test_device};
 const ITERATIONS: u64 = 200;
 
 fn config() -> TrainConfig {
+    // One densify-and-prune step (at 50; the default floor would schedule
+    // none in 200 iterations), with the cap far enough away that the
+    // Gaussian count is the densification's own result.
     let mut cfg = TrainConfig {
         iterations: ITERATIONS,
+        densify_min_interval: 50,
         ..TrainConfig::default()
     };
-    cfg.densify.max_gaussians = 6000;
+    cfg.densify.max_gaussians = 20_000;
     cfg
 }
 
