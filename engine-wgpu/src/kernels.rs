@@ -11,6 +11,8 @@ const COMMON: &str = include_str!("shaders/common.wgsl");
 const SH: &str = include_str!("shaders/sh.wgsl");
 /// The projection prologue of `project.wgsl` and `project_bwd.wgsl`.
 const FOOTPRINT: &str = include_str!("shaders/footprint.wgsl");
+/// The quaternion rotation shared by the projection and the split samples.
+pub(crate) const QUAT: &str = include_str!("shaders/quat.wgsl");
 
 /// Binding kinds, in binding order.
 #[derive(Clone, Copy)]
@@ -193,7 +195,7 @@ impl Kernels {
         use B::*;
         let native = dev.float32_atomics;
         let src = |file: &str| expand_atomics(&format!("{COMMON}\n{SH}\n{file}"), native);
-        let with_footprint = |file: &str| src(&format!("{FOOTPRINT}\n{file}"));
+        let with_footprint = |file: &str| src(&format!("{QUAT}\n{FOOTPRINT}\n{file}"));
         let project = with_footprint(include_str!("shaders/project.wgsl"));
         let bin = src(include_str!("shaders/bin.wgsl"));
         let fwd = src(include_str!("shaders/raster_fwd.wgsl"));

@@ -8,6 +8,7 @@
 //! engine's build does not pay for wgpu; [`device`] lists and opens
 //! adapters (lavapipe on machines without a GPU).
 
+mod densify;
 pub mod device;
 mod kernels;
 pub mod link;

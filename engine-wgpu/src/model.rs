@@ -60,16 +60,20 @@ impl DeviceModel {
         (4 * n * (BASE_FLOATS + k3)) as u64
     }
 
-    /// The state on the device (its Adam moments and statistics too).
-    pub fn upload(dev: &GpuDevice, link: &Link, state: &TrainState) -> DeviceModel {
-        let g = &state.model;
-        let (n, k3) = (g.len(), g.coeffs() * 3);
-        let a = &state.adam;
+    /// Zeroed buffers for `n` Gaussians with `k3` SH values each (Adam's
+    /// constants and step count from `adam`, its moments ignored).
+    pub fn zeroed(
+        dev: &GpuDevice,
+        n: usize,
+        k3: usize,
+        sh_degree: u32,
+        adam: &Adam,
+    ) -> DeviceModel {
         let make = |label: &str, bytes: u64| storage(dev, label, bytes);
         let pb = Self::param_bytes(n, k3);
-        let model = DeviceModel {
+        DeviceModel {
             n,
-            sh_degree: g.sh_degree,
+            sh_degree,
             k3,
             adam: Adam {
                 means: Moments::default(),
@@ -77,7 +81,7 @@ impl DeviceModel {
                 quats: Moments::default(),
                 opacity_logits: Moments::default(),
                 sh: Moments::default(),
-                ..a.clone()
+                ..adam.clone()
             },
             params: make("parameters", pb),
             m: make("adam m", pb),
@@ -87,7 +91,15 @@ impl DeviceModel {
             stats: make("densification statistics", 12 * n as u64),
             smin: make("smallest scales", 4 * n as u64),
             flags: make("non-finite flags", 4 * FLAG_WORDS as u64),
-        };
+        }
+    }
+
+    /// The state on the device (its Adam moments and statistics too).
+    pub fn upload(dev: &GpuDevice, link: &Link, state: &TrainState) -> DeviceModel {
+        let g = &state.model;
+        let (n, k3) = (g.len(), g.coeffs() * 3);
+        let a = &state.adam;
+        let model = DeviceModel::zeroed(dev, n, k3, g.sh_degree, a);
         let params = concat([&g.means, &g.log_scales, &g.quats, &g.opacity_logits, &g.sh]);
         link.write(&model.params, 0, bytemuck::cast_slice(&params));
         for (buf, pick) in [

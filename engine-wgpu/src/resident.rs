@@ -10,9 +10,10 @@
 //! largest view or the pair capacity changes, never per step; views are
 //! cached on the device within a byte budget.
 //!
-//! Density control and pruning by mask download the state, run the CPU
-//! engine's code and upload the result (a read-back at densification
-//! steps, not per step); visibility for the pruning scorers renders with
+//! Density control runs on the device too (`densify.rs`: a few counts
+//! cross the bus at a densification step). Pruning by mask downloads the
+//! state, runs the CPU engine's code and uploads the result (the pruning
+//! scorers read the host model anyway); visibility for them renders with
 //! the wgpu rasteriser.
 
 use std::borrow::Cow;
@@ -27,6 +28,7 @@ use urbangs_engine::sagp::visibility::{VisibilityError, accumulate};
 use urbangs_engine::train::engine::{StepInput, StepOutput, TrainState, TrainingEngine};
 use urbangs_engine::train::trainer::TrainError;
 
+use crate::densify::DensifyKernels;
 use crate::device::GpuDevice;
 use crate::kernels::{Kernels, storage};
 use crate::link::{Link, Uniform};
@@ -69,6 +71,7 @@ struct Pipelines {
     raster: Arc<Kernels>,
     loss: LossKernels,
     optim: OptimKernels,
+    densify: DensifyKernels,
 }
 
 impl Frame {
@@ -232,6 +235,7 @@ impl DeviceEngine {
             raster: raster.kernels(),
             loss: LossKernels::new(&dev),
             optim: OptimKernels::new(&dev),
+            densify: DensifyKernels::new(&dev),
         };
         check_fits(&dev, &state)?;
         let model = DeviceModel::upload(&dev, &link, &state);
@@ -489,18 +493,38 @@ impl TrainingEngine for DeviceEngine {
         prune_big: bool,
         rng: &mut ChaCha8Rng,
     ) -> Result<DensifyReport, TrainError> {
-        let mut s = self.download()?;
-        let report = densify::densify_and_prune(
-            &mut s.model,
-            &mut s.adam,
-            &mut s.stats,
-            Some(&mut s.frozen),
+        if cfg.split_samples != 2 {
+            // The device kernels split into two samples, as 3DGS does;
+            // other counts take the CPU engine's path through the host.
+            let mut s = self.download()?;
+            let report = densify::densify_and_prune(
+                &mut s.model,
+                &mut s.adam,
+                &mut s.stats,
+                Some(&mut s.frozen),
+                cfg,
+                extent,
+                prune_big,
+                rng,
+            );
+            self.reload(&s)?;
+            return Ok(report);
+        }
+        let (model, report) = crate::densify::densify_and_prune(
+            &self.dev,
+            &self.link,
+            &self.k.raster,
+            &self.k.densify,
+            &self.model,
             cfg,
             extent,
             prune_big,
             rng,
-        );
-        self.reload(&s)?;
+        )
+        .map_err(TrainError::Engine)?;
+        self.model = model;
+        let f = &self.frame;
+        self.frame = Frame::new(&self.dev, &self.k, &self.model, f.pixels, f.tiles, f.pairs);
         Ok(report)
     }
 

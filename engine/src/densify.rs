@@ -373,8 +373,10 @@ fn max_scale(model: &Gaussians, i: usize) -> f32 {
 }
 
 /// A standard normal sample (Box–Muller; `rand` alone has no normal
-/// distribution and one formula is not worth a dependency).
-fn normal<R: Rng>(rng: &mut R) -> f32 {
+/// distribution and one formula is not worth a dependency). Split samples
+/// draw three per sample, sources in index order: a device engine that
+/// draws them the same way splits exactly as this module does.
+pub fn normal<R: Rng>(rng: &mut R) -> f32 {
     let u1: f64 = 1.0 - rng.random::<f64>(); // (0, 1]
     let u2: f64 = rng.random::<f64>();
     ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32

@@ -6,14 +6,6 @@
 // `params`. Values of culled Gaussians may be non-finite; callers test
 // before using them.
 
-fn rotation(w: f32, x: f32, y: f32, z: f32) -> mat3x3<f32> {
-    return mat3x3<f32>(
-        vec3<f32>(1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z), 2.0 * (x * z - w * y)),
-        vec3<f32>(2.0 * (x * y - w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z + w * x)),
-        vec3<f32>(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)),
-    );
-}
-
 fn smallest_axis(ls: vec3<f32>) -> u32 {
     var k = 0u;
     if ls.y < ls[k] { k = 1u; }
