@@ -7,6 +7,12 @@
 //! CPU engine is its reference. It lives in its own crate so the CPU
 //! engine's build does not pay for wgpu; [`device`] lists and opens
 //! adapters (lavapipe on machines without a GPU).
+//!
+//! [`DeviceEngine`] is the device-resident training engine behind
+//! `urbangs_engine::train::engine::TrainingEngine`: the model, its Adam
+//! moments and statistics stay on the device, and the objective
+//! ([`loss`]), the optimiser and density control run in WGSL, with every
+//! host↔device byte counted ([`link`]).
 
 mod densify;
 pub mod device;
