@@ -455,7 +455,7 @@ impl DeviceLoss {
 
     /// Records one evaluation on the maps in `images` and the view in
     /// `view`; afterwards `gin` holds the gradients and [`DeviceLoss::sums`]
-    /// the [`VALS`] column sums.
+    /// the `VALS` column sums.
     pub(crate) fn record(
         &self,
         link: &Link,
@@ -491,7 +491,7 @@ impl DeviceLoss {
         self.sums.record(link, &k.reduce, enc, n);
     }
 
-    /// The [`VALS`] column sums after [`DeviceLoss::record`].
+    /// The `VALS` column sums after `DeviceLoss::record`.
     pub fn sums(&self) -> &wgpu::Buffer {
         self.sums.out()
     }

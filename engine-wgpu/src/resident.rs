@@ -1,6 +1,6 @@
 //! [`DeviceEngine`]: the device-resident training engine. Parameters, Adam
 //! moments, densification statistics and frozen flags live in device
-//! buffers ([`DeviceModel`]); a step renders, evaluates the objective
+//! buffers (`model.rs`); a step renders, evaluates the objective
 //! (`loss.rs`), back-propagates and updates (`optim.rs`) without the model,
 //! the images or the gradients leaving the device. What crosses the bus in
 //! a steady-state step: the per-step uniforms (camera, learning rates,
