@@ -11,6 +11,8 @@ const COMMON: &str = include_str!("shaders/common.wgsl");
 const SH: &str = include_str!("shaders/sh.wgsl");
 /// The projection prologue of `project.wgsl` and `project_bwd.wgsl`.
 const FOOTPRINT: &str = include_str!("shaders/footprint.wgsl");
+/// The quaternion rotation shared by the projection and the split samples.
+pub(crate) const QUAT: &str = include_str!("shaders/quat.wgsl");
 
 /// Binding kinds, in binding order.
 #[derive(Clone, Copy)]
@@ -29,7 +31,7 @@ pub(crate) struct Kernel {
 /// `F32_ATOMIC` into the atomic's scalar type: native `atomic<f32>` when
 /// the device has SHADER_FLOAT32_ATOMIC, else a compare-exchange loop on
 /// `atomic<u32>` holding the float's bits.
-fn expand_atomics(src: &str, native: bool) -> String {
+pub(crate) fn expand_atomics(src: &str, native: bool) -> String {
     let mut out = String::with_capacity(src.len() + 512);
     for line in src.lines() {
         if let Some(name) = line
@@ -55,7 +57,7 @@ fn expand_atomics(src: &str, native: bool) -> String {
 }
 
 impl Kernel {
-    fn new(dev: &GpuDevice, src: &str, entry: &str, binds: &[B]) -> Kernel {
+    pub(crate) fn new(dev: &GpuDevice, src: &str, entry: &str, binds: &[B]) -> Kernel {
         let d = &dev.device;
         let module = d.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some(entry),
@@ -136,12 +138,36 @@ impl Kernel {
         dev: &GpuDevice,
         enc: &mut wgpu::CommandEncoder,
         bufs: &[&wgpu::Buffer],
-        (x, y): (u32, u32),
+        grid: (u32, u32),
     ) {
         let bg = self.bind(dev, bufs);
+        self.dispatch_grid(enc, &bg, grid);
+    }
+
+    /// [`Kernel::run`] with a bind group made once by [`Kernel::bind`]
+    /// (the device engine's steady state creates none).
+    pub(crate) fn dispatch(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        bg: &wgpu::BindGroup,
+        groups: u32,
+    ) {
+        if groups == 0 {
+            return;
+        }
+        let x = groups.min(65535);
+        self.dispatch_grid(enc, bg, (x, groups.div_ceil(x)));
+    }
+
+    pub(crate) fn dispatch_grid(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        bg: &wgpu::BindGroup,
+        (x, y): (u32, u32),
+    ) {
         let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
         pass.set_pipeline(&self.pipeline);
-        pass.set_bind_group(0, &bg, &[]);
+        pass.set_bind_group(0, bg, &[]);
         pass.dispatch_workgroups(x, y, 1);
     }
 }
@@ -155,21 +181,21 @@ pub(crate) struct Kernels {
     pub raster_fwd: Kernel,
     pub raster_bwd: Kernel,
     pub project_bwd: Kernel,
-    scan_blocks: Kernel,
-    add_sums: Kernel,
-    hist: Kernel,
-    scatter: Kernel,
+    pub scan_blocks: Kernel,
+    pub add_sums: Kernel,
+    pub hist: Kernel,
+    pub scatter: Kernel,
 }
 
 /// Elements per radix-sort block (`radix.wgsl`).
-const SORT_BLOCK: u32 = 2048;
+pub(crate) const SORT_BLOCK: u32 = 2048;
 
 impl Kernels {
     pub(crate) fn new(dev: &GpuDevice) -> Kernels {
         use B::*;
         let native = dev.float32_atomics;
         let src = |file: &str| expand_atomics(&format!("{COMMON}\n{SH}\n{file}"), native);
-        let with_footprint = |file: &str| src(&format!("{FOOTPRINT}\n{file}"));
+        let with_footprint = |file: &str| src(&format!("{QUAT}\n{FOOTPRINT}\n{file}"));
         let project = with_footprint(include_str!("shaders/project.wgsl"));
         let bin = src(include_str!("shaders/bin.wgsl"));
         let fwd = src(include_str!("shaders/raster_fwd.wgsl"));

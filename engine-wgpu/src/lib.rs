@@ -7,14 +7,28 @@
 //! CPU engine is its reference. It lives in its own crate so the CPU
 //! engine's build does not pay for wgpu; [`device`] lists and opens
 //! adapters (lavapipe on machines without a GPU).
+//!
+//! [`DeviceEngine`] is the device-resident training engine behind
+//! `urbangs_engine::train::engine::TrainingEngine`: the model, its Adam
+//! moments and statistics stay on the device, and the objective
+//! ([`loss`]), the optimiser and density control run in WGSL, with every
+//! host↔device byte counted ([`link`]).
 
+mod densify;
 pub mod device;
 mod kernels;
+pub mod link;
+pub mod loss;
+mod model;
+mod optim;
+mod pooled;
 pub mod raster;
+pub mod resident;
 pub mod select;
 
 pub use device::{AdapterSummary, GpuDevice, list_adapters, test_device};
 pub use raster::{WgpuContext, WgpuRasterizer};
+pub use resident::DeviceEngine;
 pub use select::{AnyContext, AnyRasterizer, Backend};
 
 /// Device setup failures (render-time failures are
