@@ -9,6 +9,7 @@
 //! attribute, so a test can check the page against the JSON.
 
 pub mod plot;
+pub mod splat_viewer;
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -115,6 +116,8 @@ pub struct Report {
     pub partition: Option<PartitionSection>,
     pub sagp: Option<SagpSection>,
     pub mesh: Option<MeshSection>,
+    /// The interactive splat viewer of the final model.
+    pub splats: Option<splat_viewer::ViewerSection>,
     /// Downloadable files, `(path, label)`.
     pub files: Vec<(String, String)>,
     /// What the report could not show, and why.
@@ -345,6 +348,10 @@ pub fn render_html(r: &Report) -> String {
             }
             h.push_str("</div></div>\n");
         }
+    }
+
+    if let Some(s) = &r.splats {
+        splat_viewer::section_html(&mut h, s);
     }
 
     if !r.curves.is_empty() {
