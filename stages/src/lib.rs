@@ -22,6 +22,7 @@ use urbangs_artifacts::manifest::{ArtifactWriter, Producer};
 use urbangs_artifacts::protocol::{EventSink, FanoutItem, InputRef, StageSpec};
 
 pub mod images;
+pub mod view;
 
 /// A named input a stage consumes.
 #[derive(Clone, Copy, Debug)]

@@ -7,6 +7,7 @@
 //! OUT/assets/mesh/preview_<i>.png   OUT/assets/mesh.glb, mesh.ply
 //! OUT/assets/mesh/viewer-data.js    the simplified mesh of the page's viewer
 //! OUT/assets/partition.png          OUT/assets/sagp_histogram.svg
+//! OUT/assets/splats/model.js, viewer.js  the splat viewer (stages/src/view.rs)
 //! ```
 //!
 //! Every score on the page is read from `metrics.json`, never recomputed;
@@ -44,6 +45,7 @@ use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
 use urbangs_engine::train::trainer::CurvePoint;
 use urbangs_engine::viz::{depth_preview, error_heat_map, normal_preview};
 use urbangs_stages::images::{parse_rgb, save_png, select_views};
+use urbangs_stages::view::{self, ViewerOptions};
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
 
 /// Files of the sagp artifact the report shows.
@@ -75,6 +77,12 @@ struct ReportParams {
     /// Triangles of the simplified mesh in the page's interactive viewer (0: no viewer)
     #[arg(long, default_value_t = 20000)]
     viewer_triangles: usize,
+    /// Size limit of the splat viewer's model data in MB; above it the viewer gets the most opaque Gaussians (0: no splat viewer)
+    #[arg(long, default_value_t = view::DEFAULT_MAX_MB)]
+    splat_viewer_mb: f64,
+    /// Highest SH degree the splat viewer gets (lower: a smaller page)
+    #[arg(long, default_value_t = view::DEFAULT_SH_DEGREE)]
+    splat_viewer_sh_degree: u32,
     /// Run record to summarise when run by hand (the runner passes its own)
     #[arg(long)]
     run_record: Option<PathBuf>,
@@ -167,6 +175,7 @@ impl Stage for ReportStage {
         sagp_section(ctx, &out, &mut r)?;
         partition_section(ctx, &out, &mut r)?;
         mesh_section(ctx, p, scene.as_ref(), &out, &mut r)?;
+        splat_viewer_section(ctx, p, scene.as_ref(), &metrics_dir, &out, &mut r)?;
         let html = render_html(&r);
         let path = out.join(HTML_FILE);
         std::fs::write(&path, html).with_context(|| format!("writing {}", path.display()))?;
@@ -329,14 +338,8 @@ fn view_panels(
     let picked = select_views(scene, &p.views).context("param views")?;
     let (gaussians, _) = read_model(model_dir)
         .with_context(|| format!("reading the model {}", model_dir.display()))?;
-    let manifest = Manifest::read(metrics_dir)?;
-    let background = match manifest.params.get("background").and_then(|v| v.as_str()) {
-        Some(s) => parse_rgb(s)
-            .with_context(|| format!("the metrics' background in {}", metrics_dir.display()))?,
-        None => [0.0; 3],
-    };
     let opts = RenderOptions {
-        background,
+        background: metrics_background(metrics_dir)?,
         ..Default::default()
     };
     let dir = out.join(report::ASSETS_DIR).join("views");
@@ -415,6 +418,19 @@ fn view_panels(
             .progress(done as u64 + 1, picked.len() as u64, &view.name, &[]);
     }
     Ok(())
+}
+
+/// The background the metrics rendered with (the report's pictures and
+/// viewer use it too).
+fn metrics_background(metrics_dir: &Path) -> anyhow::Result<[f32; 3]> {
+    let manifest = Manifest::read(metrics_dir)?;
+    Ok(
+        match manifest.params.get("background").and_then(|v| v.as_str()) {
+            Some(s) => parse_rgb(s)
+                .with_context(|| format!("the metrics' background in {}", metrics_dir.display()))?,
+            None => [0.0; 3],
+        },
+    )
 }
 
 #[derive(Deserialize)]
@@ -668,6 +684,39 @@ fn mesh_section(
         section.viewer_triangles = Some(small.triangles.len() as u64);
     }
     r.mesh = Some(section);
+    Ok(())
+}
+
+/// The splat viewer of the model the metrics scored, with the scene's
+/// cameras, block colours from the plan and the mesh viewer's data.
+fn splat_viewer_section(
+    ctx: &StageContext,
+    p: &ReportParams,
+    scene: Option<&Scene>,
+    metrics_dir: &Path,
+    out: &Path,
+    r: &mut Report,
+) -> anyhow::Result<()> {
+    let Some(model_dir) = opt_input(ctx, "model") else {
+        return Ok(());
+    };
+    if p.splat_viewer_mb == 0.0 {
+        return Ok(());
+    }
+    let (gaussians, _) = read_model(&model_dir)
+        .with_context(|| format!("reading the model {}", model_dir.display()))?;
+    let plan = opt_input(ctx, "plan").map(|d| Plan::read(&d)).transpose()?;
+    let opts = ViewerOptions {
+        max_mb: p.splat_viewer_mb,
+        sh_degree: p.splat_viewer_sh_degree,
+        background: metrics_background(metrics_dir)?,
+    };
+    let mesh_data = r.mesh.as_ref().and_then(|m| m.viewer_data.clone());
+    let section = view::write_viewer(out, &gaussians, scene, plan.as_ref(), mesh_data, &opts)?;
+    if let Some(note) = &section.limit_note {
+        r.notes.push(format!("{note} (splat_viewer_mb)"));
+    }
+    r.splats = Some(section);
     Ok(())
 }
 
