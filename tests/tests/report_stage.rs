@@ -11,8 +11,13 @@
 //!   stages are stale;
 //! * headless Chromium opens the page from disk with the network disabled,
 //!   logs no console messages and paints a non-blank screenshot. Without
-//!   Chromium that test skips loudly, unless `URBANGS_REQUIRE_TOOLS=1`.
+//!   Chromium that test skips loudly, unless `URBANGS_REQUIRE_TOOLS=1`;
+//! * the page's splat viewer, set to a test camera through its hook, shows
+//!   what `urbangs render` renders from that camera (PSNR over the covered
+//!   pixels), and a wrong pose convention, a flipped axis, a wrong principal
+//!   point or the wrong colours score far below.
 
+mod browser_common;
 mod runner_common;
 
 use std::path::{Path, PathBuf};
@@ -275,41 +280,16 @@ fn report_of_a_tiny_run_matches_its_artifacts_and_regenerates() {
     assert!(stale.executed().iter().all(|l| l == "report"));
 }
 
-/// Chromium, or why there is none.
-fn chromium() -> Option<PathBuf> {
-    if let Some(p) = std::env::var_os("URBANGS_CHROMIUM") {
-        return Some(PathBuf::from(p));
-    }
-    ["chromium", "chromium-browser", "google-chrome"]
-        .iter()
-        .find_map(|name| {
-            std::env::var_os("PATH")?
-                .to_str()?
-                .split(':')
-                .map(|d| Path::new(d).join(name))
-                .find(|p| p.is_file())
-        })
-}
-
 /// Loads `page` headless with every host name unresolvable (no network),
 /// returns the console lines Chromium logged and the screenshot.
 fn browse(browser: &Path, page: &Path, tmp: &Path) -> (Vec<String>, image::RgbImage) {
     let shot = tmp.join("shot.png");
     let profile = tempfile::tempdir_in(tmp).unwrap();
     let out = Command::new(browser)
+        .args(browser_common::FLAGS)
         .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            "--host-resolver-rules=MAP * ~NOTFOUND",
             "--enable-logging=stderr",
             "--v=0",
-            "--hide-scrollbars",
             "--window-size=1200,1600",
         ])
         .arg(format!("--user-data-dir={}", profile.path().display()))
@@ -345,15 +325,8 @@ fn luminance_variance(img: &image::RgbImage) -> f64 {
 
 #[test]
 fn chromium_opens_the_report_offline_without_console_errors() {
-    let require = std::env::var("URBANGS_REQUIRE_TOOLS").is_ok_and(|v| v == "1");
-    let Some(browser) = chromium() else {
-        assert!(
-            !require,
-            "URBANGS_REQUIRE_TOOLS=1 but Chromium is not installed; `apt-get install chromium` (or set URBANGS_CHROMIUM)"
-        );
-        eprintln!(
-            "SKIPPED: Chromium not installed (`apt-get install chromium`); the report was not opened in a browser"
-        );
+    let Some(browser) = browser_common::chromium_or_skip("the report was not opened in a browser")
+    else {
         return;
     };
     let run = tiny_run();
@@ -385,4 +358,306 @@ fn chromium_opens_the_report_offline_without_console_errors() {
         var > 100.0,
         "the screenshot looks blank (luminance variance {var:.1})"
     );
+}
+
+#[test]
+fn the_splat_viewer_shows_what_the_renderer_renders() {
+    use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
+
+    let Some(chromium) = browser_common::chromium_or_skip("the splat viewer was not checked")
+    else {
+        return;
+    };
+    let run = tiny_run();
+    let env = &run.env;
+    let tmp = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR")).unwrap();
+    let model = env.artifacts("merge").pop().unwrap();
+    let scene_dir = env.artifacts("import").pop().unwrap();
+    let metrics =
+        urbangs_artifacts::manifest::Manifest::read(&env.artifacts("metrics").pop().unwrap())
+            .unwrap();
+    let background = metrics.params["background"].as_str().unwrap().to_owned();
+    let scene = urbangs_artifacts::scene::Scene::read(&scene_dir).unwrap();
+    let view = scene
+        .views()
+        .iter()
+        .find(|v| v.split == urbangs_artifacts::scene::Split::Test)
+        .expect("a test view");
+
+    // What `urbangs render` makes of that camera.
+    let out = tmp.path().join("render");
+    let mut c = env.command();
+    c.arg("render")
+        .arg("--model")
+        .arg(&model)
+        .arg("--scene")
+        .arg(&scene_dir)
+        .args([
+            "--views",
+            &view.name,
+            "--outputs",
+            "rgb,alpha",
+            "--background",
+            &background,
+        ])
+        .arg("--out")
+        .arg(&out);
+    let r = env.finish(c.output().unwrap());
+    assert_eq!(r.code, 0, "{}\n{}", r.stdout, r.stderr);
+    let reference = image::open(out.join(format!("rgb/{}.png", view.stem())))
+        .unwrap()
+        .into_rgb8();
+    let alpha = image::open(out.join(format!("alpha/{}.png", view.stem())))
+        .unwrap()
+        .into_luma8();
+    // Covered: the renderer's accumulated opacity is at least one half.
+    let covered: Vec<bool> = alpha.pixels().map(|p| p[0] >= 128).collect();
+    let share = covered.iter().filter(|&&c| c).count() as f64 / covered.len() as f64;
+    assert!(
+        share > 0.3,
+        "only {:.0} % of the view is covered",
+        100.0 * share
+    );
+
+    let mut b = browser_common::Browser::launch(&chromium, tmp.path(), (1200, 1600));
+    b.open(&format!(
+        "file://{}",
+        run.report.join("report.html").display()
+    ));
+    let ready = b.eval("urbangsViewer.ready").expect("the viewer loads");
+    // Load time is measured on a city-sized model (tests/tests/viewer_load.rs,
+    // docs/viewer.md), not asserted here on a shared machine.
+    eprintln!("viewer ready: {ready}");
+    let capture = |b: &mut browser_common::Browser, spec: &Value, opts: &str| {
+        let v = b
+            .eval(&format!("urbangsViewer.capture({spec}, {opts})"))
+            .expect("capture");
+        browser_common::png_data_url(v["png"].as_str().unwrap())
+    };
+    let score = |img: &image::RgbImage| browser_common::psnr_where(img, &reference, &covered);
+
+    // By name (the page's own camera) and by the scene's camera.
+    let by_name = capture(&mut b, &Value::String(view.name.clone()), "{}");
+    let by_camera = capture(&mut b, &browser_common::hook_camera(&view.camera), "{}");
+    let (p_name, p_camera) = (score(&by_name), score(&by_camera));
+    let all = vec![true; covered.len()];
+    eprintln!(
+        "viewer vs urbangs render, view {}: {p_name:.2} dB over covered pixels ({p_camera:.2} dB \
+         from the hook's camera; {:.2} dB over all pixels)",
+        view.name,
+        browser_common::psnr_where(&by_name, &reference, &all)
+    );
+    assert!(
+        p_name >= 25.0 && p_camera >= 25.0,
+        "{p_name:.2} / {p_camera:.2} dB"
+    );
+
+    // The check has teeth: each classic mistake scores far below.
+    let cam = &view.camera;
+    let rot = cam.pose.rotation();
+    let centre = cam.pose.center();
+    let pose = |r: glam::DMat3, t: glam::DVec3| {
+        let mut c = *cam;
+        c.pose = urbangs_engine::camera::Pose::from_rotation_translation(r, t);
+        c
+    };
+    let flip = glam::DMat3::from_diagonal(glam::DVec3::new(1.0, -1.0, -1.0));
+    let mut upside_down = by_name.clone();
+    image::imageops::flip_vertical_in_place(&mut upside_down);
+    let wrong = [
+        (
+            "camera-to-world read as world-to-camera",
+            score(&capture(
+                &mut b,
+                &browser_common::hook_camera(&pose(rot.transpose(), centre)),
+                "{}",
+            )),
+        ),
+        (
+            "OpenGL camera axes (y up, z backwards)",
+            score(&capture(
+                &mut b,
+                &browser_common::hook_camera(&pose(flip * rot, flip * cam.pose.translation())),
+                "{}",
+            )),
+        ),
+        ("image rows bottom-up", score(&upside_down)),
+        (
+            "block colours instead of SH colour",
+            score(&capture(
+                &mut b,
+                &Value::String(view.name.clone()),
+                "{colour: 'blocks'}",
+            )),
+        ),
+    ];
+    for (what, p) in &wrong {
+        eprintln!("  {what}: {p:.2} dB");
+        assert!(
+            *p < 20.0,
+            "{what} scores {p:.2} dB: the comparison cannot tell"
+        );
+    }
+
+    // An off-centre principal point and unequal focal lengths, rendered by
+    // the renderer `urbangs render` runs; a field-of-view guess (centred
+    // principal point) fails.
+    let (gaussians, _) = urbangs_artifacts::model::read_model(&model).unwrap();
+    let mut odd = *cam;
+    let k = &mut odd.intrinsics;
+    (k.cx, k.cy, k.fy) = (0.42 * k.width as f64, 0.6 * k.height as f64, 1.1 * k.fy);
+    let opts = RenderOptions {
+        background: urbangs_stages::images::parse_rgb(&background).unwrap(),
+        ..Default::default()
+    };
+    let (o, _) = CpuRasterizer.forward(&gaussians, &odd, &opts).unwrap();
+    let odd_ref = browser_common::rgb8(&o.rgb);
+    let odd_cov: Vec<bool> = o.alpha.data.iter().map(|&a| a >= 0.5).collect();
+    let p_odd = browser_common::psnr_where(
+        &capture(&mut b, &browser_common::hook_camera(&odd), "{}"),
+        &odd_ref,
+        &odd_cov,
+    );
+    let mut guess = odd;
+    (guess.intrinsics.cx, guess.intrinsics.cy) = (
+        guess.intrinsics.width as f64 / 2.0,
+        guess.intrinsics.height as f64 / 2.0,
+    );
+    let p_guess = browser_common::psnr_where(
+        &capture(&mut b, &browser_common::hook_camera(&guess), "{}"),
+        &odd_ref,
+        &odd_cov,
+    );
+    eprintln!("off-centre camera: {p_odd:.2} dB; with a centred principal point: {p_guess:.2} dB");
+    assert!(p_odd >= 25.0, "off-centre camera: {p_odd:.2} dB");
+    assert!(
+        p_guess < 20.0,
+        "a centred principal point scores {p_guess:.2} dB"
+    );
+
+    let frame = b.eval("urbangsViewer.frameTime(5)").unwrap();
+    eprintln!("frame time: {frame}");
+
+    // The mesh toggle draws the mesh in the same frame: from the test camera
+    // it covers the pixels of the report's CPU picture of the mesh from that
+    // view (`from_view.png`, white background; the viewer's mesh is the
+    // simplified one).
+    let mesh = capture(
+        &mut b,
+        &Value::String(view.name.clone()),
+        "{splats: false, mesh: true}",
+    );
+    let cpu_mesh = image::open(run.report.join("assets/mesh/from_view.png"))
+        .unwrap()
+        .into_rgb8();
+    let bg = urbangs_stages::images::parse_rgb(&background)
+        .unwrap()
+        .map(|c| (c * 255.0).round() as u8);
+    let drawn: Vec<bool> = mesh.pixels().map(|p| p.0 != bg).collect();
+    let cpu: Vec<bool> = cpu_mesh.pixels().map(|p| p.0 != [255; 3]).collect();
+    let both = drawn.iter().zip(&cpu).filter(|(a, b)| **a && **b).count();
+    let either = drawn.iter().zip(&cpu).filter(|(a, b)| **a || **b).count();
+    let iou = both as f64 / either.max(1) as f64;
+    eprintln!("mesh coverage from the test camera vs the report's mesh picture: IoU {iou:.3}");
+    assert!(iou > 0.9, "the mesh does not line up (IoU {iou:.3})");
+
+    controls_work(&mut b, &scene);
+    assert!(
+        b.console.is_empty(),
+        "console messages:\n{}",
+        b.console.join("\n")
+    );
+}
+
+/// The page's controls, driven with real mouse events: from the overview a
+/// click on a camera jumps to its view, a drag turns the view and the
+/// wheel zooms.
+fn controls_work(b: &mut browser_common::Browser, scene: &urbangs_artifacts::scene::Scene) {
+    let canvas = b
+        .eval(
+            "(async () => { const c = document.querySelector('.sv-canvas'); c.width = 960; c.height = 720; \
+             c.scrollIntoView(); await urbangsViewer.overview(); const r = c.getBoundingClientRect(); \
+             return [r.left, r.top, r.width / c.width]; })()",
+        )
+        .unwrap();
+    let (left, top, css) = (
+        canvas[0].as_f64().unwrap(),
+        canvas[1].as_f64().unwrap(),
+        canvas[2].as_f64().unwrap(),
+    );
+    let view = b.eval("urbangsViewer.view()").unwrap();
+    let num = |k: &str| view[k].as_f64().unwrap();
+    let r: Vec<f64> = serde_json::from_value(view["R"].clone()).unwrap();
+    let t: Vec<f64> = serde_json::from_value(view["t"].clone()).unwrap();
+    // Every camera centre on the canvas, then the one farthest from the
+    // others (a click picks the nearest within 15 px).
+    let on_canvas: Vec<(String, f64, f64)> = scene
+        .views()
+        .iter()
+        .filter_map(|v| {
+            let c = v.camera.pose.center();
+            let p: Vec<f64> = (0..3)
+                .map(|i| r[3 * i] * c.x + r[3 * i + 1] * c.y + r[3 * i + 2] * c.z + t[i])
+                .collect();
+            let (u, w) = (
+                num("fx") * p[0] / p[2] + num("cx"),
+                num("fy") * p[1] / p[2] + num("cy"),
+            );
+            (p[2] > 0.0
+                && (20.0..num("width") - 20.0).contains(&u)
+                && (20.0..num("height") - 20.0).contains(&w))
+            .then(|| (v.name.clone(), u, w))
+        })
+        .collect();
+    let isolation = |i: usize| {
+        on_canvas
+            .iter()
+            .enumerate()
+            .filter(|&(j, _)| j != i)
+            .map(|(_, o)| (o.1 - on_canvas[i].1).hypot(o.2 - on_canvas[i].2))
+            .fold(f64::INFINITY, f64::min)
+    };
+    let pick = (0..on_canvas.len())
+        .max_by(|&a, &b| isolation(a).total_cmp(&isolation(b)))
+        .expect("the overview shows some camera");
+    assert!(
+        isolation(pick) > 15.0,
+        "the cameras overlap in the overview"
+    );
+    let (name, u, w) = on_canvas[pick].clone();
+    let mouse = |b: &mut browser_common::Browser, kind: &str, x: f64, y: f64| {
+        b.call(
+            "Input.dispatchMouseEvent",
+            serde_json::json!({"type": kind, "x": left + x * css, "y": top + y * css,
+                "button": "left", "buttons": if kind == "mouseReleased" { 0 } else { 1 }, "clickCount": 1}),
+            true,
+        );
+    };
+    mouse(b, "mousePressed", u, w);
+    mouse(b, "mouseReleased", u, w);
+    let after = b.eval("urbangsViewer.view()").unwrap();
+    assert_eq!(
+        after["camera"],
+        name.as_str(),
+        "a click on camera {name} at ({u:.0}, {w:.0})"
+    );
+
+    // A drag leaves the camera and turns the view; the wheel moves it.
+    let (x, y) = (480.0, 360.0);
+    mouse(b, "mousePressed", x, y);
+    for k in 1..=4 {
+        mouse(b, "mouseMoved", x + 20.0 * k as f64, y + 5.0 * k as f64);
+    }
+    mouse(b, "mouseReleased", x + 80.0, y + 20.0);
+    let dragged = b.eval("urbangsViewer.view()").unwrap();
+    assert_eq!(dragged["camera"], Value::Null);
+    assert_ne!(dragged["R"], after["R"], "the drag turned the view");
+    b.call(
+        "Input.dispatchMouseEvent",
+        serde_json::json!({"type": "mouseWheel", "x": left + x * css, "y": top + y * css, "deltaX": 0, "deltaY": 400}),
+        true,
+    );
+    let zoomed = b.eval("urbangsViewer.view()").unwrap();
+    assert_eq!(zoomed["R"], dragged["R"], "zooming keeps the direction");
+    assert_ne!(zoomed["t"], dragged["t"], "the wheel moved the eye");
 }
