@@ -9,7 +9,11 @@ width=${3:-1200}
 height=${4:-1800}
 profile=$(mktemp -d)
 trap 'rm -rf "$profile"' EXIT
-"${URBANGS_CHROMIUM:-chromium}" --headless --no-sandbox --disable-gpu --disable-quic --no-first-run \
+# Software WebGL opted in (the splat viewer); the viewer draws after the
+# load event, so its canvas may still be empty: tests/tests/viewer_load.rs
+# with URBANGS_VIEWER_SCREENSHOT waits for it.
+"${URBANGS_CHROMIUM:-chromium}" --headless --no-sandbox --use-angle=swiftshader --enable-unsafe-swiftshader \
+  --disable-quic --no-first-run \
   --disable-background-networking --disable-component-update --disable-sync \
   --host-resolver-rules='MAP * ~NOTFOUND' --hide-scrollbars \
   --user-data-dir="$profile" --window-size="$width,$height" \

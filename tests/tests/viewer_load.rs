@@ -58,9 +58,17 @@ fn viewer_load_and_frame_time() {
             && let Some(path) = std::env::var_os("URBANGS_VIEWER_SCREENSHOT")
         {
             use base64::Engine as _;
+            // The viewer's element only (toolbar, canvas, status line).
+            let r = b
+                .eval(
+                    "(() => { const r = document.getElementById('splat-viewer').getBoundingClientRect(); \
+                     return [r.left + scrollX, r.top + scrollY, r.width, r.height]; })()",
+                )
+                .unwrap();
+            let clip = serde_json::json!({"x": r[0], "y": r[1], "width": r[2], "height": r[3], "scale": 1});
             let shot = b.call(
                 "Page.captureScreenshot",
-                serde_json::json!({"format": "png"}),
+                serde_json::json!({"format": "png", "clip": clip, "captureBeyondViewport": true}),
                 true,
             );
             let png = base64::engine::general_purpose::STANDARD

@@ -10,6 +10,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Parser;
+use urbangs_artifacts::manifest::Manifest;
 use urbangs_artifacts::model::load_any;
 use urbangs_artifacts::plan::Plan;
 use urbangs_artifacts::scene::Scene;
@@ -80,13 +81,15 @@ fn run(a: &Args) -> anyhow::Result<()> {
         None => None,
     };
     let section = write_viewer(&dir, &g, scene.as_ref(), plan.as_ref(), mesh_data, &opts)?;
-    let title = format!(
-        "UrbanGS viewer: {}",
-        a.model.file_name().map_or_else(
+    // A model artifact's folder is named by its cache key: name its stage.
+    let name = match Manifest::read(&a.model) {
+        Ok(m) => format!("{} model", m.producer.stage),
+        Err(_) => a.model.file_name().map_or_else(
             || a.model.display().to_string(),
-            |n| n.to_string_lossy().into()
-        )
-    );
+            |n| n.to_string_lossy().into_owned(),
+        ),
+    };
+    let title = format!("UrbanGS viewer: {name}");
     let page = write_page(&dir, &title, &section)?;
     if let Some(note) = &section.limit_note {
         eprintln!("note: {note} (--max-mb)");

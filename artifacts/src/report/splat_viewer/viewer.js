@@ -10,11 +10,13 @@
 // * Gaussians composited in order of their mean's camera z (ties by index).
 // The renderer composites front to back and stops at transmittance 1e-4; here
 // the same order is blended back to front, which differs only below that.
-// Sorting runs in a Web Worker (made from a blob: URL, which file:// pages
-// allow). Splats are drawn as indexed quads whose vertex ids look up the
-// sorted order in a texture, not instanced: software WebGL (SwiftShader)
-// runs each instance as its own small draw, which is many times slower. window.urbangsViewer is the hook for tests and scripts (see
-// docs/viewer.md).
+//
+// The order and the view's SH colours are computed in a Web Worker (made from
+// a blob: URL, which file:// pages allow). Splats are drawn as indexed quads
+// whose vertex ids look up the sorted order in a texture, not instanced:
+// software WebGL (SwiftShader) runs each instance as its own small draw,
+// which is many times slower. window.urbangsViewer is the hook for tests and
+// scripts (docs/viewer.md).
 (function () {
   'use strict';
 
