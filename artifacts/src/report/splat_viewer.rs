@@ -3,10 +3,12 @@
 //! WebGL2 script (`splat_viewer/viewer.js`, written next to the data).
 //!
 //! Contract with the script: `assets/splats/model.js` sets
-//! `window.URBANGS_SPLATS = {header fields…, "data": BASE64}` (a script,
-//! not a fetched file, so the page works from `file://`). The data is one
-//! little-endian buffer of planar sections, each starting on a 4-byte
-//! boundary, at the `[offset, bytes]` the header's `sections` name:
+//! `window.URBANGS_SPLATS = {header fields…, "data": [BASE64, …]}` (a
+//! script, not a fetched file, so the page works from `file://`). The data
+//! is one little-endian buffer, base64-encoded in pieces of
+//! [`DATA_CHUNK`] bytes (a browser parses many 1 MB string literals several
+//! times faster than one of 20 MB), of planar sections, each starting on a
+//! 4-byte boundary, at the `[offset, bytes]` the header's `sections` name:
 //!
 //! | section | type | per Gaussian | decoded |
 //! | --- | --- | --- | --- |
@@ -44,8 +46,12 @@ pub const FORMAT_VERSION: u32 = 1;
 /// Quantised `|sh_rest|` range: this quantile of the magnitudes, so a few
 /// outliers do not coarsen the step of all the others (they are clamped).
 const SH_REST_QUANTILE: f64 = 0.999;
-/// Room left in the size limit for the header (cameras, ranges).
+/// Room left in the size limit for the header (cameras, ranges) and the
+/// quotes between the data's pieces.
 const HEADER_ALLOWANCE: u64 = 512;
+/// Bytes per base64 piece of the data: a multiple of 3, so each piece
+/// decodes on its own, to 1 MiB of text.
+pub const DATA_CHUNK: usize = 3 << 18;
 
 /// One camera the viewer can jump to.
 #[derive(Clone, Debug)]
@@ -388,9 +394,13 @@ pub fn encode(m: &ViewerModel<'_>) -> Result<ViewerData, String> {
     };
     let mut json = serde_json::to_string(&header).map_err(|e| e.to_string())?;
     json.pop(); // the closing brace: the data goes last
+    let pieces: Vec<String> = buf
+        .chunks(DATA_CHUNK)
+        .map(|c| format!("\"{}\"", base64(c)))
+        .collect();
     let script = format!(
-        "window.URBANGS_SPLATS={json},\"data\":\"{}\"}};\n",
-        base64(&buf)
+        "window.URBANGS_SPLATS={json},\"data\":[{}]}};\n",
+        pieces.join(",\n")
     );
     Ok(ViewerData {
         script,
@@ -593,7 +603,12 @@ mod tests {
             .and_then(|s| s.strip_suffix(";\n"))
             .expect("the asset assigns one object");
         let v: serde_json::Value = serde_json::from_str(json).unwrap();
-        let data = decode_base64(v["data"].as_str().unwrap());
+        let data: Vec<u8> = v["data"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|piece| decode_base64(piece.as_str().unwrap()))
+            .collect();
         (v, data)
     }
 
@@ -746,6 +761,24 @@ mod tests {
         let (h, _) = parse(&d0.script);
         assert_eq!(h["sections"]["sh_rest"][1], 0);
         assert!(d0.script.len() < a.script.len());
+    }
+
+    #[test]
+    fn large_data_comes_in_pieces_that_decode_alone() {
+        let g = model(12000, 3);
+        let d = encode(&input(&g, None, 1 << 30)).unwrap();
+        let (h, data) = parse(&d.script);
+        let pieces = h["data"].as_array().unwrap();
+        assert_eq!(pieces.len(), data.len().div_ceil(DATA_CHUNK));
+        assert!(pieces.len() >= 2, "{} bytes", data.len());
+        for p in &pieces[..pieces.len() - 1] {
+            let p = p.as_str().unwrap();
+            assert_eq!(p.len(), DATA_CHUNK / 3 * 4);
+            assert!(!p.contains('='), "only the last piece is padded");
+        }
+        // The last Gaussian's mean, read across the joined pieces.
+        let means = get::<4>(&data, &h["sections"]["means"]);
+        assert_eq!(f32::from_le_bytes(means[3 * 11999]), g.means[3 * 11999]);
     }
 
     #[test]

@@ -21,6 +21,7 @@
   'use strict';
 
   const NEAR = 0.01; // the renderer's near plane for Gaussian means
+  const TEX_W = 2048;
   const root = document.getElementById('splat-viewer');
   const DATA = window.URBANGS_SPLATS;
   let resolveReady, rejectReady;
@@ -85,6 +86,13 @@
     const s = atob(b64), u = new Uint8Array(s.length);
     for (let i = 0; i < s.length; i++) u[i] = s.charCodeAt(i);
     return u;
+  }
+  // The data buffer from its base64 pieces (each decodes on its own).
+  function joined(pieces) {
+    const parts = pieces.map(bytesOf), out = new Uint8Array(parts.reduce((n, p) => n + p.length, 0));
+    let at = 0;
+    for (const p of parts) { out.set(p, at); at += p.length; }
+    return out;
   }
   function section(bytes, T, name) {
     const [at, len] = DATA.sections[name];
@@ -243,7 +251,7 @@ uniform highp usampler2D uOrder;
 uniform int uTexW, uBlocks;
 uniform mat3 uW; uniform vec3 uT;
 uniform vec4 uK, uLim; uniform vec2 uSize, uDepth;
-flat out vec3 vColor; flat out float vOpacity; flat out vec3 vConic; flat out vec2 vMean;
+flat out vec3 vColor; flat out float vOpacity; flat out vec3 vConic; flat out vec2 vMean, vBox;
 ivec2 at(int j) { return ivec2(j % uTexW, j / uTexW); }
 void main() {
   int i = int(texelFetch(uOrder, at(gl_VertexID >> 2), 0).r);
@@ -269,18 +277,30 @@ void main() {
   } else {
     vColor = texelFetch(uColour, at(i), 0).rgb;
   }
-  float k = min(sqrt(2.0 * log(255.0 * o)), 3.33) * 1.001 + 1e-3;
-  vec2 pix = vMean + aCorner * k * sqrt(vec2(sa, sc));
+  // The renderer's box: pixel centres within k standard deviations per
+  // axis. Every pixel it shades lies in the ellipse σ ≤ ln(255 o), so the
+  // quad is that ellipse's box along its axes (never larger, much smaller
+  // for thin splats at an angle), and the fragments clip to the renderer's.
+  float smax = log(255.0 * o);
+  float k = min(sqrt(2.0 * smax), 3.33) * 1.001 + 1e-3;
+  vBox = k * sqrt(vec2(sa, sc));
+  float mid = 0.5 * (sa + sc), rad = sqrt(0.25 * (sa - sc) * (sa - sc) + sb * sb);
+  float l1 = mid + rad, l2 = max(mid - rad, 0.0);
+  vec2 e1 = abs(sb) > 1e-9 * mid ? normalize(vec2(sb, l1 - sa)) : (sa >= sc ? vec2(1.0, 0.0) : vec2(0.0, 1.0));
+  vec2 e2 = vec2(-e1.y, e1.x);
+  vec2 r = sqrt(2.0 * smax * vec2(l1, l2)) * 1.001 + 0.01;
+  vec2 pix = vMean + aCorner.x * r.x * e1 + aCorner.y * r.y * e2;
   float zn = clamp(uDepth.x - uDepth.y / p.z, -1.0, 0.999999);
   gl_Position = vec4(2.0 * pix.x / uSize.x - 1.0, 1.0 - 2.0 * pix.y / uSize.y, zn, 1.0);
 }`;
   const SPLAT_FS = `#version 300 es
 precision highp float;
 uniform vec2 uSize;
-flat in vec3 vColor; flat in float vOpacity; flat in vec3 vConic; flat in vec2 vMean;
+flat in vec3 vColor; flat in float vOpacity; flat in vec3 vConic; flat in vec2 vMean, vBox;
 out vec4 outColor;
 void main() {
   vec2 d = vec2(gl_FragCoord.x, uSize.y - gl_FragCoord.y) - vMean;
+  if (abs(d.x) > vBox.x || abs(d.y) > vBox.y) discard;
   float sigma = 0.5 * (vConic.x * d.x * d.x + vConic.z * d.y * d.y) + vConic.y * d.x * d.y;
   if (sigma < 0.0) discard;
   float a = min(0.99, vOpacity * exp(-sigma));
@@ -346,12 +366,10 @@ void main() {
     const phases = {}, t0 = performance.now();
     let tPhase = t0;
     const phase = (name) => { const t = performance.now(); phases[name] = t - tPhase; tPhase = t; };
-    const gl = canvas.getContext('webgl2', { alpha: false, antialias: false, depth: true });
-    if (!gl) throw new Error('WebGL2 is not available in this browser');
-    phase('context');
-    const texW = Math.min(4096, gl.getParameter(gl.MAX_TEXTURE_SIZE));
-    const maxRows = gl.getParameter(gl.MAX_TEXTURE_SIZE);
-    const bytes = bytesOf(DATA.data), means = section(bytes, Float32Array, 'means');
+    // Data textures are TEX_W wide, the width WebGL2 guarantees, so the
+    // worker can start before the context exists.
+    const texW = TEX_W;
+    const bytes = joined(DATA.data), means = section(bytes, Float32Array, 'means');
     const { centre, radius } = extent(means, DATA.count);
     const up = unit(DATA.up || [0, 0, 1]);
     const bg = DATA.background || [0, 0, 0];
@@ -457,6 +475,11 @@ void main() {
 
     const M = decode(texW, bytes, means);
     phase('decode');
+    // Creating the context waits for the GPU process; the worker sorts meanwhile.
+    const gl = canvas.getContext('webgl2', { alpha: false, antialias: false, depth: true });
+    if (!gl) throw new Error('WebGL2 is not available in this browser');
+    phase('context');
+    const maxRows = gl.getParameter(gl.MAX_TEXTURE_SIZE);
     if (M.geo.length / 4 / texW > maxRows) {
       throw new Error(`${M.n} Gaussians need larger textures than this GPU has (${maxRows}²)`);
     }
