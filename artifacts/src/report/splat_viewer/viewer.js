@@ -150,11 +150,11 @@
   }
 
   // ---- the sort worker (its source travels as a blob) ----
-  // Per view it returns the back-to-front order of the Gaussians in front of
-  // the camera and every Gaussian's colour seen from the camera centre, both
-  // padded to whole texture rows.
+  // Per view it returns the back-to-front order of the Gaussians that can be
+  // seen and every Gaussian's colour seen from the camera centre, both padded
+  // to whole texture rows.
   function sortWorker() {
-    let pos, n, texW, basis, dc, rest, d0, dStep, rStep;
+    let pos, n, texW, basis, dc, rest, d0, dStep, rStep, smax;
     let keys, vals, tk, tv;
     const hist = new Uint32Array(65536);
     // Stable LSD radix sort by the f32 bits of z (all positive, so the bits
@@ -171,14 +171,32 @@
       [keys, tk] = [tk, keys];
       [vals, tv] = [tv, vals];
     }
-    function sort(r, tz, near) {
-      const f = Math.fround, [r0, r1, r2] = r.map(f), t = f(tz), nr = f(near);
+    // The Gaussians in front of the camera whose screen box can reach the
+    // image widened by a quarter on each side (so a moving view has splats
+    // at its edges until the next sort), in back-to-front order.
+    function sort(c, near) {
+      const f = Math.fround, R = c.R, [r0, r1, r2] = R.slice(6).map(f), t = f(c.t[2]), nr = f(near);
+      const { fx, fy, cx, cy, width: w, height: h } = c.K;
+      const tx = 0.5 * w / fx, ty = 0.5 * h / fy;
+      const limX = [cx / fx + 0.3 * tx, (w - cx) / fx + 0.3 * tx], limY = [cy / fy + 0.3 * ty, (h - cy) / fy + 0.3 * ty];
+      const mx = 0.25 * w, my = 0.25 * h;
       const zf = new Float32Array(1), zb = new Uint32Array(zf.buffer);
       let m = 0;
       for (let i = 0; i < n; i++) {
+        const px = pos[3 * i], py = pos[3 * i + 1], pz = pos[3 * i + 2];
         // The renderer's f32 arithmetic, in its order: ((r0 x + r1 y) + r2 z) + t.
-        const z = f(f(f(f(r0 * pos[3 * i]) + f(r1 * pos[3 * i + 1])) + f(r2 * pos[3 * i + 2])) + t);
+        const z = f(f(f(f(r0 * px) + f(r1 * py)) + f(r2 * pz)) + t);
         if (!(z >= nr)) continue;
+        // A bound on the screen box: the 2D standard deviation along x is at
+        // most |J row 0| · (largest scale), with the renderer's tangent clamp,
+        // and the box is at most 3.34 of them (k for opacity 1).
+        const x = (R[0] * px + R[1] * py + R[2] * pz + c.t[0]) / z, y = (R[3] * px + R[4] * py + R[5] * pz + c.t[1]) / z;
+        const ux = Math.min(Math.max(x, -limX[0]), limX[1]), uy = Math.min(Math.max(y, -limY[0]), limY[1]);
+        const s = smax[i] / z;
+        const ex = 3.34 * Math.sqrt(fx * fx * (1 + ux * ux) * s * s + 0.3) + 1;
+        const ey = 3.34 * Math.sqrt(fy * fy * (1 + uy * uy) * s * s + 0.3) + 1;
+        const u = fx * x + cx, v = fy * y + cy;
+        if (u + ex < -mx || u - ex > w + mx || v + ey < -my || v - ey > h + my) continue;
         zf[0] = z;
         keys[m] = zb[0]; vals[m] = i; m++;
       }
@@ -233,10 +251,18 @@
         d0 = msg.dcRange[0];
         dStep = (msg.dcRange[1] - msg.dcRange[0]) / 65535;
         rStep = msg.restRange / 127.5;
+        // Each Gaussian's largest scale, slightly inflated, from the
+        // quantised log-scales the GPU gets too.
+        const ls = msg.logScales, [l0, l1] = msg.logScaleRange;
+        smax = new Float32Array(n);
+        for (let i = 0; i < n; i++) {
+          const q = Math.max(ls[3 * i], ls[3 * i + 1], ls[3 * i + 2]);
+          smax[i] = 1.001 * Math.exp(l0 + q * (l1 - l0) / 65535);
+        }
         return;
       }
       const t0 = performance.now();
-      const { order, count } = sort(msg.r, msg.t, msg.near);
+      const { order, count } = sort(msg.camera, msg.near);
       const colour = colours(msg.eye.map(Math.fround));
       self.postMessage({ version: msg.version, order, count, colour, ms: performance.now() - t0 },
         [order.buffer, colour.buffer]);
@@ -438,6 +464,7 @@ void main() {
         positions: means.slice(), texW, basis,
         dc: section(bytes, Uint16Array, 'sh_dc').slice(), dcRange: DATA.sh_dc_range,
         rest: section(bytes, Uint8Array, 'sh_rest').slice(), restRange: DATA.sh_rest_range,
+        logScales: section(bytes, Uint16Array, 'log_scales').slice(), logScaleRange: DATA.log_scale_range,
       });
     }
     let sorting = false, sortAgain = false, sortedVersion = -1, drawCount = 0, sortMs = 0;
@@ -445,7 +472,8 @@ void main() {
     function requestSort() {
       if (sorting) { sortAgain = true; return; }
       sorting = true;
-      worker.postMessage({ r: row(view.R, 2), t: view.t[2], eye: eyeOf(view), near: NEAR, version });
+      const v = sized(view, canvas.width, canvas.height);
+      worker.postMessage({ camera: { R: v.R, t: v.t, K: v.K }, eye: eyeOf(v), near: NEAR, version });
     }
     worker.onmessage = (e) => {
       const { order, count, colour, ms } = e.data;
@@ -620,7 +648,7 @@ void main() {
     }
     function showStatus() {
       const name = current >= 0 ? ` · view: ${cams[current].split} ${cams[current].name}` : '';
-      statusLine.textContent = `${drawCount.toLocaleString('en')} of ${M.n.toLocaleString('en')} Gaussians in front of the camera` +
+      statusLine.textContent = `${drawCount.toLocaleString('en')} of ${M.n.toLocaleString('en')} Gaussians in view` +
         ` · loaded in ${Math.round(api.loadMs || 0)} ms · sort ${sortMs.toFixed(0)} ms${name}`;
     }
 
