@@ -11,7 +11,8 @@
 //! writes the page with `urbangs view`, opens it three times in a fresh
 //! browser (load = navigation start → first frame drawn, as the viewer's
 //! `ready` reports it) and times frames of the first view on the page's
-//! canvas and at 1920×1080.
+//! canvas, at 1920×1080 and 240×180, and of the overview (everything in
+//! view).
 
 mod browser_common;
 
@@ -58,6 +59,20 @@ fn viewer_load_and_frame_time() {
             && let Some(path) = std::env::var_os("URBANGS_VIEWER_SCREENSHOT")
         {
             use base64::Engine as _;
+            // From URBANGS_VIEWER_SCREENSHOT_VIEW: a camera name or
+            // `overview` (default: the page's first view).
+            match std::env::var("URBANGS_VIEWER_SCREENSHOT_VIEW").as_deref() {
+                Ok("overview") => b.eval("urbangsViewer.overview()").unwrap(),
+                Ok(name) => b
+                    .eval(&format!(
+                        "urbangsViewer.setView({})",
+                        serde_json::json!(name)
+                    ))
+                    .unwrap(),
+                Err(_) => serde_json::Value::Null,
+            };
+            b.eval("new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))")
+                .unwrap();
             // The viewer's element only (toolbar, canvas, status line).
             let r = b
                 .eval(
@@ -91,6 +106,14 @@ fn viewer_load_and_frame_time() {
                 )
                 .unwrap_or_else(|e| serde_json::json!(e));
             eprintln!("  frames at 240×180: {small}");
+            let overview = b
+                .eval(
+                    "(async () => { const c = document.querySelector('.sv-canvas'); \
+                     c.width = 960; c.height = 720; await urbangsViewer.overview(); \
+                     return urbangsViewer.frameTime(5); })()",
+                )
+                .unwrap_or_else(|e| serde_json::json!(e));
+            eprintln!("  frames of the overview at 960×720: {overview}");
         }
         assert!(b.console.is_empty(), "console: {:?}", b.console);
     }

@@ -487,7 +487,7 @@ pub fn section_html(h: &mut String, s: &ViewerSection) {
         let _ = writeln!(h, "<p class=\"sv-limit\"><b>Note:</b> {}.</p>", escape(n));
     }
     h.push_str(
-        "<div id=\"splat-viewer\" class=\"sv\"><div class=\"sv-bar\">\
+        "<div id=\"splat-viewer\" class=\"sv\" style=\"display:inline-block;max-width:100%\"><div class=\"sv-bar\">\
          <label>camera <select class=\"sv-camera\"></select></label> \
          <button type=\"button\" class=\"sv-overview\">overview</button> \
          <label>controls <select class=\"sv-mode\"><option value=\"orbit\">orbit</option>\
