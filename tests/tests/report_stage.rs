@@ -569,9 +569,9 @@ fn the_splat_viewer_shows_what_the_renderer_renders() {
     );
 }
 
-/// The page's controls, driven with real mouse events: from the overview a
-/// click on a camera jumps to its view, a drag turns the view and the
-/// wheel zooms.
+/// The page's controls, driven with real input events: from the overview a
+/// click on a camera jumps to its view, a drag turns the view, the wheel
+/// zooms and W flies.
 fn controls_work(b: &mut browser_common::Browser, scene: &urbangs_artifacts::scene::Scene) {
     let canvas = b
         .eval(
@@ -660,4 +660,19 @@ fn controls_work(b: &mut browser_common::Browser, scene: &urbangs_artifacts::sce
     let zoomed = b.eval("urbangsViewer.view()").unwrap();
     assert_eq!(zoomed["R"], dragged["R"], "zooming keeps the direction");
     assert_ne!(zoomed["t"], dragged["t"], "the wheel moved the eye");
+
+    // Holding W flies forward (the canvas has the focus since the drag).
+    let key = |b: &mut browser_common::Browser, kind: &str| {
+        b.call(
+            "Input.dispatchKeyEvent",
+            serde_json::json!({"type": kind, "key": "w", "code": "KeyW", "windowsVirtualKeyCode": 87}),
+            true,
+        );
+    };
+    key(b, "keyDown");
+    b.eval("new Promise((r) => setTimeout(r, 300))").unwrap();
+    key(b, "keyUp");
+    let flown = b.eval("urbangsViewer.view()").unwrap();
+    assert_eq!(flown["R"], zoomed["R"], "flying keeps the direction");
+    assert_ne!(flown["t"], zoomed["t"], "W moved the eye");
 }
