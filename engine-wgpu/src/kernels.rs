@@ -5,12 +5,16 @@
 
 use wgpu::util::DeviceExt;
 
+use crate::constants;
 use crate::device::GpuDevice;
 
 const COMMON: &str = include_str!("shaders/common.wgsl");
 const SH: &str = include_str!("shaders/sh.wgsl");
 /// The projection prologue of `project.wgsl` and `project_bwd.wgsl`.
 const FOOTPRINT: &str = include_str!("shaders/footprint.wgsl");
+/// The tile loop's staging and per-entry evaluation, shared by
+/// `raster_fwd.wgsl` and `raster_bwd.wgsl`.
+const RASTER_TILE: &str = include_str!("shaders/raster_tile.wgsl");
 /// The quaternion rotation shared by the projection and the split samples.
 pub(crate) const QUAT: &str = include_str!("shaders/quat.wgsl");
 
@@ -194,12 +198,15 @@ impl Kernels {
     pub(crate) fn new(dev: &GpuDevice) -> Kernels {
         use B::*;
         let native = dev.float32_atomics;
-        let src = |file: &str| expand_atomics(&format!("{COMMON}\n{SH}\n{file}"), native);
+        let (raster, sh) = (constants::raster(), constants::sh_basis());
+        let src =
+            |file: &str| expand_atomics(&format!("{raster}\n{COMMON}\n{sh}\n{SH}\n{file}"), native);
         let with_footprint = |file: &str| src(&format!("{QUAT}\n{FOOTPRINT}\n{file}"));
         let project = with_footprint(include_str!("shaders/project.wgsl"));
         let bin = src(include_str!("shaders/bin.wgsl"));
-        let fwd = src(include_str!("shaders/raster_fwd.wgsl"));
-        let bwd = src(include_str!("shaders/raster_bwd.wgsl"));
+        let with_tile = |file: &str| src(&format!("{RASTER_TILE}\n{file}"));
+        let fwd = with_tile(include_str!("shaders/raster_fwd.wgsl"));
+        let bwd = with_tile(include_str!("shaders/raster_bwd.wgsl"));
         let pbwd = with_footprint(include_str!("shaders/project_bwd.wgsl"));
         let scan = include_str!("shaders/scan.wgsl");
         let radix = include_str!("shaders/radix.wgsl");

@@ -14,6 +14,7 @@
 //! ([`loss`]), the optimiser and density control run in WGSL, with every
 //! host↔device byte counted ([`link`]).
 
+mod constants;
 mod densify;
 pub mod device;
 mod kernels;

@@ -52,7 +52,11 @@ pub(crate) struct LossKernels {
 impl LossKernels {
     pub fn new(dev: &GpuDevice) -> LossKernels {
         use B::*;
-        let loss = include_str!("shaders/loss.wgsl");
+        let loss = &format!(
+            "{}\n{}",
+            crate::constants::loss(),
+            include_str!("shaders/loss.wgsl")
+        );
         let sel = include_str!("shaders/select.wgsl");
         let reduce = include_str!("shaders/reduce.wgsl");
         let lb = [

@@ -1,6 +1,6 @@
 // Shared by every kernel: the per-render constants, the chunk of Gaussians
 // a dispatch works on, and the float atomic add (compare-exchange on u32 as
-// the portable path). Mirrors urbangs_engine::raster constants exactly.
+// the portable path).
 
 struct Cam {
     rot0: vec4<f32>,          // columns of the world-to-camera rotation
@@ -26,12 +26,8 @@ struct Chunk {
     pad1: u32,
 }
 
-const TILE: u32 = 16u;
-const ALPHA_MAX: f32 = 0.99;
-const ALPHA_MIN: f32 = 1.0 / 255.0;
-const T_MIN: f32 = 1e-4;
-const DILATION: f32 = 0.3;
-const EXTENT_SIGMAS: f32 = 3.33;
+// TILE, ALPHA_MAX, ALPHA_MIN, T_MIN, DILATION and EXTENT_SIGMAS are
+// prepended from the engine's Rust definitions (constants.rs).
 
 // Linear workgroup index of a dispatch laid out as (x ≤ 65535, y).
 fn group_index(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {

@@ -35,10 +35,8 @@ const INV_DEPTH_ON: u32 = 32u;
 const CONFIDENCE_ON: u32 = 64u;
 const SSIM_ON: u32 = 128u;
 
-const RADIUS: i32 = 5;
-const C1: f32 = 0.0001;
-const C2: f32 = 0.0009;
-const MIN_NORMAL_LENGTH: f32 = 1e-6;
+// SSIM_RADIUS, SSIM_C1, SSIM_C2 and MIN_NORMAL_LENGTH are prepended from
+// the engine's Rust definitions (constants.rs).
 
 // Columns of `vals`: L1 (Σ over channels), SSIM map (Σ over channels in
 // the region), squared error, L_n value and pixel, L_dn value and pixel,
@@ -99,8 +97,8 @@ fn ssim_h(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: v
     let row = p - p % lp.dims.x;
     for (var c = 0u; c < 3u; c++) {
         var a = array<f32, 5>(0.0, 0.0, 0.0, 0.0, 0.0);
-        for (var k = 0; k < 2 * RADIUS + 1; k++) {
-            let xx = x + k - RADIUS;
+        for (var k = 0; k < 2 * SSIM_RADIUS + 1; k++) {
+            let xx = x + k - SSIM_RADIUS;
             if xx < 0 || xx >= w { continue; }
             let q = row + u32(xx);
             let t = tap(k);
@@ -139,8 +137,8 @@ fn ssim_v(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: v
         l1 += abs(d);
         sse += d * d;
         var a = array<f32, 5>(0.0, 0.0, 0.0, 0.0, 0.0);
-        for (var k = 0; k < 2 * RADIUS + 1; k++) {
-            let yy = y + k - RADIUS;
+        for (var k = 0; k < 2 * SSIM_RADIUS + 1; k++) {
+            let yy = y + k - SSIM_RADIUS;
             if yy < 0 || yy >= h { continue; }
             let q = u32(yy) * w + x;
             let t = tap(k);
@@ -155,10 +153,10 @@ fn ssim_v(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: v
             let sxx = a[2] - mx * mx;
             let syy = a[3] - my * my;
             let sxy = a[4] - mx * my;
-            let a1 = 2.0 * mx * my + C1;
-            let a2 = 2.0 * sxy + C2;
-            let b1 = mx * mx + my * my + C1;
-            let b2 = sxx + syy + C2;
+            let a1 = 2.0 * mx * my + SSIM_C1;
+            let a2 = 2.0 * sxy + SSIM_C2;
+            let b1 = mx * mx + my * my + SSIM_C1;
+            let b2 = sxx + syy + SSIM_C2;
             let s = (a1 * a2) / (b1 * b2);
             smap += s;
             let d_mu_sigma = 2.0 * my * a2 / (b1 * b2) - s * 2.0 * mx / b1;
@@ -188,8 +186,8 @@ fn ssim_bh(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
     let x = i32(p % lp.dims.x);
     let row = p - p % lp.dims.x;
     var a = array<f32, 9>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-    for (var k = 0; k < 2 * RADIUS + 1; k++) {
-        let xx = x + k - RADIUS;
+    for (var k = 0; k < 2 * SSIM_RADIUS + 1; k++) {
+        let xx = x + k - SSIM_RADIUS;
         if xx < 0 || xx >= w { continue; }
         let q = row + u32(xx);
         let t = tap(k);
@@ -208,8 +206,8 @@ fn ssim_bv(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
     let x = p % w;
     let y = i32(p / w);
     var a = array<f32, 9>(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-    for (var k = 0; k < 2 * RADIUS + 1; k++) {
-        let yy = y + k - RADIUS;
+    for (var k = 0; k < 2 * SSIM_RADIUS + 1; k++) {
+        let yy = y + k - SSIM_RADIUS;
         if yy < 0 || yy >= h { continue; }
         let q = u32(yy) * w + x;
         let t = tap(k);

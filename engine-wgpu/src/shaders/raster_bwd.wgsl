@@ -20,12 +20,7 @@
 @group(0) @binding(8) var<storage, read_write> pgrad: array<atomic<F32_ATOMIC>>;
 ATOMIC_ADD(pgrad)
 
-const BATCH: u32 = 128u;
-var<workgroup> s_proj: array<vec4<f32>, 640>;
-var<workgroup> s_rect: array<vec4<u32>, 128>;
-var<workgroup> s_id: array<u32, 128>;
 var<workgroup> kmax: atomic<u32>;
-var<workgroup> s_uniform: u32;
 
 @compute @workgroup_size(16, 16)
 fn raster_bwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid3: vec3<u32>,
@@ -40,8 +35,6 @@ fn raster_bwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
     let rx = pr.rx;
     let ry = pr.ry;
     let rnorm = pr.rnorm;
-    let grazing = cam.center_grazing.w;
-    let near = cam.trans_near.w;
 
     var tr = 0.0;
     var suffix = 0.0;
@@ -87,37 +80,31 @@ fn raster_bwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
         var lo = 0u;
         if hi > BATCH { lo = hi - BATCH; }
         workgroupBarrier();
-        if t < hi - lo {
-            let g = tile_vals[start + lo + t];
-            s_id[t] = g;
-            for (var c = 0u; c < 5u; c++) { s_proj[5u * t + c] = proj[5u * g + c]; }
-            s_rect[t] = rects[g];
-        }
+        stage_entry(start + lo, t, hi - lo);
         workgroupBarrier();
         for (var jj = hi - lo; jj > 0u; jj--) {
             let j = jj - 1u;
             let k1 = lo + j + 1u;
             if k1 > last { continue; }
             if !covers(s_rect[j], pr) { continue; }
+            let sp = splat_at(j, u, v);
+            if !blends(sp) { continue; }
             let p0 = s_proj[5u * j];
             let p1 = s_proj[5u * j + 1u];
-            let dx = p0.x - u;
-            let dy = p0.y - v;
-            let sigma = 0.5 * (p0.z * dx * dx + p1.x * dy * dy) + p0.w * dx * dy;
-            let gv = fast_exp(-sigma);
-            let raw = p1.y * gv;
-            let alpha = min(ALPHA_MAX, raw);
-            if !(sigma >= 0.0 && alpha >= ALPHA_MIN) { continue; }
+            let dx = sp.dx;
+            let dy = sp.dy;
+            let gv = sp.falloff;
+            let raw = sp.raw;
+            let alpha = sp.alpha;
             let color = s_proj[5u * j + 2u].xyz;
             let normal = s_proj[5u * j + 3u].xyz;
-            let nrv = s_proj[5u * j + 4u];
             let one_minus = 1.0 - alpha;
             let t_i = tr / one_minus;
             let w = alpha * t_i;
-            let nr = nrv.x * u + (nrv.y * v + nrv.z);
-            var d = p1.w / nr;
-            let ok = abs(nr) >= grazing * rnorm && d >= near;
-            if !ok { d = p1.z; }
+            let ed = entry_depth(j, u, v, rnorm);
+            let nr = ed.nr;
+            let d = ed.d;
+            let ok = ed.ok;
             let gf = dot(g_rgb, color) + g_alpha + g_dsum * d + dot(g_nsum, normal);
             let d_alpha = t_i * gf - suffix / one_minus;
             suffix += w * gf;

@@ -19,12 +19,7 @@ ATOMIC_ADD(sig)
 // Per pixel: rgb, alpha, depth, normal, median (9 floats).
 @group(0) @binding(9) var<storage, read_write> images: array<f32>;
 
-const BATCH: u32 = 128u;
-var<workgroup> s_proj: array<vec4<f32>, 640>;
-var<workgroup> s_rect: array<vec4<u32>, 128>;
-var<workgroup> s_id: array<u32, 128>;
 var<workgroup> n_done: atomic<u32>;
-var<workgroup> s_uniform: u32;
 
 @compute @workgroup_size(16, 16)
 fn raster_fwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid3: vec3<u32>,
@@ -41,8 +36,6 @@ fn raster_fwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
     let rnorm = pr.rnorm;
     let live = (min(cam.dims.x, (wid.x + 1u) * TILE) - wid.x * TILE)
              * (min(cam.dims.y, (wid.y + 1u) * TILE) - wid.y * TILE);
-    let grazing = cam.center_grazing.w;
-    let near = cam.trans_near.w;
     let median = (cam.cfg.w & 1u) != 0u;
     // Training does not read hits and significance: skip their atomics.
     let stats = (cam.cfg.w & 2u) == 0u;
@@ -65,12 +58,7 @@ fn raster_fwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
 
     for (var b = start; b < end; b += BATCH) {
         workgroupBarrier();
-        if t < BATCH && b + t < end {
-            let g = tile_vals[b + t];
-            s_id[t] = g;
-            for (var c = 0u; c < 5u; c++) { s_proj[5u * t + c] = proj[5u * g + c]; }
-            s_rect[t] = rects[g];
-        }
+        stage_entry(b, t, min(BATCH, end - b));
         if t == 0u { s_uniform = atomicLoad(&n_done); }
         let nd = workgroupUniformLoad(&s_uniform);
         if nd >= live { break; }
@@ -78,13 +66,9 @@ fn raster_fwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
         for (var j = 0u; j < cnt; j++) {
             if done { break; }
             if !covers(s_rect[j], pr) { continue; }
-            let p0 = s_proj[5u * j];
-            let p1 = s_proj[5u * j + 1u];
-            let dx = p0.x - u;
-            let dy = p0.y - v;
-            let sigma = 0.5 * (p0.z * dx * dx + p1.x * dy * dy) + p0.w * dx * dy;
-            let alpha = min(ALPHA_MAX, p1.y * fast_exp(-sigma));
-            if !(sigma >= 0.0 && alpha >= ALPHA_MIN) { continue; }
+            let sp = splat_at(j, u, v);
+            if !blends(sp) { continue; }
+            let alpha = sp.alpha;
             let t_new = tr * (1.0 - alpha);
             if t_new < T_MIN {
                 done = true;
@@ -92,10 +76,7 @@ fn raster_fwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
                 break;
             }
             let w = alpha * tr;
-            let nrv = s_proj[5u * j + 4u];
-            let nr = nrv.x * u + (nrv.y * v + nrv.z);
-            var d = p1.w / nr;
-            if !(abs(nr) >= grazing * rnorm && d >= near) { d = p1.z; }
+            let d = entry_depth(j, u, v, rnorm).d;
             rgb += w * s_proj[5u * j + 2u].xyz;
             nsum += w * s_proj[5u * j + 3u].xyz;
             dsum += w * d;

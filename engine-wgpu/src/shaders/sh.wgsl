@@ -1,19 +1,7 @@
 // Real SH basis up to degree 3 and its gradient, as urbangs_engine::sh.
 
-const C0: f32 = 0.2820948;
-const C1: f32 = 0.48860252;
-const C2_0: f32 = 1.0925484;
-const C2_1: f32 = -1.0925484;
-const C2_2: f32 = 0.31539157;
-const C2_3: f32 = -1.0925484;
-const C2_4: f32 = 0.5462742;
-const C3_0: f32 = -0.5900436;
-const C3_1: f32 = 2.8906114;
-const C3_2: f32 = -0.4570458;
-const C3_3: f32 = 0.37317633;
-const C3_4: f32 = -0.4570458;
-const C3_5: f32 = 1.4453057;
-const C3_6: f32 = -0.5900436;
+// C0, C1, C2_0..4 and C3_0..6 are prepended from urbangs_engine::sh
+// (constants.rs).
 
 fn sh_basis(degree: u32, d: vec3<f32>, out: ptr<function, array<f32, 16>>) {
     let x = d.x; let y = d.y; let z = d.z;

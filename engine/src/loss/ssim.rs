@@ -30,8 +30,9 @@ use crate::image::ImageF32;
 pub const RADIUS: usize = 5;
 /// Standard deviation of the Gaussian window in pixels.
 pub const SIGMA: f64 = 1.5;
-const C1: f32 = 0.01 * 0.01;
-const C2: f32 = 0.03 * 0.03;
+/// SSIM's stabilisers `(K1·L)²` and `(K2·L)²` for data range `L = 1`.
+pub const C1: f32 = 0.01 * 0.01;
+pub const C2: f32 = 0.03 * 0.03;
 
 /// How the border is treated. All conventions share the window and constants.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
