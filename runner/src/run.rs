@@ -67,209 +67,21 @@ pub fn run(
     exec: &mut dyn Executor,
     progress: &mut Progress,
 ) -> anyhow::Result<Outcome> {
-    let p = model.pipeline;
-    let ws = model.ws;
-    let run_id = workspace::new_run_id();
-    let log_dir = ws.log_dir(&run_id);
-    std::fs::create_dir_all(&log_dir)
-        .with_context(|| format!("cannot create {}", log_dir.display()))?;
-    let mut record = RunRecord {
-        run_id: run_id.clone(),
-        // Absolute, so `urbangs report` can replay the run from anywhere.
-        pipeline: std::fs::canonicalize(&p.path).unwrap_or_else(|_| p.path.clone()),
-        workspace: ws.root.clone(),
-        args: opts.args.clone(),
-        started_unix: workspace::unix_now(),
-        finished_unix: None,
-        status: RunStatus::Running,
-        executed: 0,
-        cached: 0,
-        failed: 0,
-        jobs: Vec::new(),
-        batch: opts.batch.clone(),
-    };
-    let record_path = record.save(&ws.runs())?;
-    progress.line(&format!(
-        "run {run_id}: workspace {}, record {}",
-        ws.root.display(),
-        record_path.display()
-    ));
-
-    let n = p.stages.len();
-    let mut st: Vec<St> = (0..n).map(|_| St::Waiting).collect();
-    let mut outputs: Vec<Option<StageOutput>> = vec![None; n];
-    let mut queue: Vec<(JobPlan, usize)> = Vec::new();
-    let mut running: HashMap<usize, Running> = HashMap::new();
-    let mut next_id = 0usize;
+    let mut s = Scheduler::start(model, opts, progress)?;
     let mut interrupted = false;
-
     loop {
         if signals::received().is_some() {
             interrupted = true;
-            progress.line("interrupted: stopping running stages; nothing partial is published");
-            for f in exec.cancel_all() {
-                if let Some(r) = running.remove(&f.id) {
-                    progress.finish(f.id);
-                    let _ = std::fs::remove_dir_all(&r.staging);
-                    let j = &mut record.jobs[r.record];
-                    fill_exit(j, &f);
-                    j.state = JobState::Interrupted;
-                    j.error = Some("interrupted".into());
-                }
-            }
+            s.cancel_running(exec, progress);
             break;
         }
-
-        // Expand every stage whose dependencies have all finished.
-        let mut changed = false;
-        for &s in &p.order {
-            if !opts.needed[s] || !matches!(st[s], St::Waiting) {
-                continue;
-            }
-            let deps = p.stages[s].deps();
-            if deps
-                .iter()
-                .any(|&d| matches!(st[d], St::Failed | St::Blocked))
-            {
-                st[s] = St::Blocked;
-                changed = true;
-                let mut j = JobRecord::new(&p.stages[s].id, None, JobState::Blocked);
-                j.error = Some("an upstream stage failed".into());
-                record.jobs.push(j);
-                progress.line(&format!(
-                    "[{}] blocked: an upstream stage failed",
-                    p.stages[s].id
-                ));
-                continue;
-            }
-            if !deps.iter().all(|&d| matches!(st[d], St::Done(_))) {
-                continue;
-            }
-            changed = true;
-            let jobs = match model.expand(s, &outputs) {
-                Ok(jobs) => jobs,
-                Err(msg) => {
-                    progress.line(&format!("[{}] FAILED: {msg}", p.stages[s].id));
-                    let mut j = JobRecord::new(&p.stages[s].id, None, JobState::Failed);
-                    j.error = Some(msg);
-                    record.jobs.push(j);
-                    st[s] = St::Failed;
-                    continue;
-                }
-            };
-            let fanned = p.stages[s].foreach.is_some();
-            if fanned {
-                progress.line(&format!(
-                    "[{}] fans out over {} item(s)",
-                    p.stages[s].id,
-                    jobs.len()
-                ));
-            }
-            let mut outs = vec![None; jobs.len()];
-            let mut remaining = 0;
-            let mut modified = false;
-            for (i, job) in jobs.into_iter().enumerate() {
-                let label = job.label(p);
-                if !opts.forced[s] {
-                    match model.lookup(&job) {
-                        Ok(Some(prod)) => {
-                            progress.line(&format!("[{label}] cached {}", prod.dir.display()));
-                            let mut j = JobRecord::new(
-                                &p.stages[s].id,
-                                job.item.as_ref().map(|i| i.index),
-                                JobState::Cached,
-                            );
-                            j.key = Some(job.key.clone());
-                            j.artifact = Some(prod.dir.clone());
-                            record.jobs.push(j);
-                            outs[i] = Some(prod);
-                            continue;
-                        }
-                        Ok(None) => {}
-                        Err(Unusable::Stale(why)) => {
-                            progress.line(&format!(
-                                "[{label}] the published artifact is not usable ({why}); rerunning"
-                            ));
-                        }
-                        Err(Unusable::Modified(why)) => {
-                            let msg = format!("{why} (`urbangs run --force {}`)", p.stages[s].id);
-                            progress.line(&format!("[{label}] FAILED: {msg}"));
-                            let mut j = JobRecord::new(
-                                &p.stages[s].id,
-                                job.item.as_ref().map(|i| i.index),
-                                JobState::Failed,
-                            );
-                            j.key = Some(job.key.clone());
-                            j.error = Some(msg);
-                            record.jobs.push(j);
-                            modified = true;
-                            continue;
-                        }
-                    }
-                }
-                remaining += 1;
-                queue.push((job, i));
-            }
-            st[s] = match (remaining, modified) {
-                (0, true) => St::Failed,
-                (0, false) => St::Done(collect(fanned, outs)),
-                _ => St::Active {
-                    outs,
-                    remaining,
-                    failed: modified,
-                },
-            };
-            if let St::Done(o) = &st[s] {
-                outputs[s] = Some(o.clone());
-            }
-        }
-        if changed {
-            record.save(&ws.runs())?;
+        if s.expand_ready(progress) {
+            s.save()?;
             // A stage that finished from cache may unblock others at once.
             continue;
         }
-
-        // Start what the executor has room for, in plan order.
-        let mut i = 0;
-        while i < queue.len() {
-            let (job, _) = &queue[i];
-            let id = next_id;
-            let launch = make_launch(model, job, id, &run_id, &log_dir);
-            match exec.try_start(launch)? {
-                Some(_) => i += 1,
-                None => {
-                    next_id += 1;
-                    let (job, _slot) = queue.remove(i);
-                    let label = job.label(p);
-                    let stem = file_stem(&label);
-                    let log = log_dir.join(format!("{stem}.log"));
-                    progress.line(&format!("[{label}] running (log {})", log.display()));
-                    progress.start(id, &label, log_dir.join(format!("{stem}.events.jsonl")));
-                    let mut j = JobRecord::new(
-                        &p.stages[job.stage].id,
-                        job.item.as_ref().map(|i| i.index),
-                        JobState::Running,
-                    );
-                    j.key = Some(job.key.clone());
-                    j.log = Some(log.clone());
-                    record.jobs.push(j);
-                    let staging = ws.partial_dir(&p.stages[job.stage].id, &job.key, &run_id);
-                    running.insert(
-                        id,
-                        Running {
-                            job,
-                            label,
-                            record: record.jobs.len() - 1,
-                            staging,
-                            log,
-                        },
-                    );
-                    record.save(&ws.runs())?;
-                }
-            }
-        }
-
-        if queue.is_empty() && exec.running() == 0 {
+        s.start_queued(exec, progress)?;
+        if s.queue.is_empty() && exec.running() == 0 {
             break;
         }
         if exec.running() == 0 {
@@ -277,21 +89,303 @@ pub fn run(
             // it can never run. Clamping in the executor prevents this.
             anyhow::bail!("internal error: no job can be started");
         }
+        s.collect_finished(exec, progress)?;
+        progress.tick();
+    }
+    s.finish(interrupted, progress)
+}
 
+/// The state of one run: each stage's progress, the jobs waiting for the
+/// executor and those on it, and the run record they are written into.
+struct Scheduler<'a, 'm> {
+    model: &'a Model<'m>,
+    opts: &'a RunOptions,
+    run_id: String,
+    log_dir: PathBuf,
+    record: RunRecord,
+    st: Vec<St>,
+    outputs: Vec<Option<StageOutput>>,
+    /// Jobs not started yet, with their slot in the stage's outputs.
+    queue: Vec<(JobPlan, usize)>,
+    running: HashMap<usize, Running>,
+    next_id: usize,
+}
+
+impl<'a, 'm> Scheduler<'a, 'm> {
+    /// Creates the log directory and saves the first run record.
+    fn start(
+        model: &'a Model<'m>,
+        opts: &'a RunOptions,
+        progress: &mut Progress,
+    ) -> anyhow::Result<Self> {
+        let p = model.pipeline;
+        let ws = model.ws;
+        let run_id = workspace::new_run_id();
+        let log_dir = ws.log_dir(&run_id);
+        std::fs::create_dir_all(&log_dir)
+            .with_context(|| format!("cannot create {}", log_dir.display()))?;
+        let mut record = RunRecord {
+            run_id: run_id.clone(),
+            // Absolute, so `urbangs report` can replay the run from anywhere.
+            pipeline: std::fs::canonicalize(&p.path).unwrap_or_else(|_| p.path.clone()),
+            workspace: ws.root.clone(),
+            args: opts.args.clone(),
+            started_unix: workspace::unix_now(),
+            finished_unix: None,
+            status: RunStatus::Running,
+            executed: 0,
+            cached: 0,
+            failed: 0,
+            jobs: Vec::new(),
+            batch: opts.batch.clone(),
+        };
+        let record_path = record.save(&ws.runs())?;
+        progress.line(&format!(
+            "run {run_id}: workspace {}, record {}",
+            ws.root.display(),
+            record_path.display()
+        ));
+        let n = p.stages.len();
+        Ok(Scheduler {
+            model,
+            opts,
+            run_id,
+            log_dir,
+            record,
+            st: (0..n).map(|_| St::Waiting).collect(),
+            outputs: vec![None; n],
+            queue: Vec::new(),
+            running: HashMap::new(),
+            next_id: 0,
+        })
+    }
+
+    fn save(&mut self) -> anyhow::Result<PathBuf> {
+        Ok(self.record.save(&self.model.ws.runs())?)
+    }
+
+    /// Stops what runs; nothing partial is published.
+    fn cancel_running(&mut self, exec: &mut dyn Executor, progress: &mut Progress) {
+        progress.line("interrupted: stopping running stages; nothing partial is published");
+        for f in exec.cancel_all() {
+            if let Some(r) = self.running.remove(&f.id) {
+                progress.finish(f.id);
+                let _ = std::fs::remove_dir_all(&r.staging);
+                let j = &mut self.record.jobs[r.record];
+                fill_exit(j, &f);
+                j.state = JobState::Interrupted;
+                j.error = Some("interrupted".into());
+            }
+        }
+    }
+
+    /// Expands every stage whose dependencies have all finished (or blocks
+    /// it when one failed); true when any stage changed state.
+    fn expand_ready(&mut self, progress: &mut Progress) -> bool {
+        let p = self.model.pipeline;
+        let mut changed = false;
+        for &s in &p.order {
+            if !self.opts.needed[s] || !matches!(self.st[s], St::Waiting) {
+                continue;
+            }
+            let deps = p.stages[s].deps();
+            if deps
+                .iter()
+                .any(|&d| matches!(self.st[d], St::Failed | St::Blocked))
+            {
+                self.st[s] = St::Blocked;
+                changed = true;
+                let mut j = JobRecord::new(&p.stages[s].id, None, JobState::Blocked);
+                j.error = Some("an upstream stage failed".into());
+                self.record.jobs.push(j);
+                progress.line(&format!(
+                    "[{}] blocked: an upstream stage failed",
+                    p.stages[s].id
+                ));
+                continue;
+            }
+            if !deps.iter().all(|&d| matches!(self.st[d], St::Done(_))) {
+                continue;
+            }
+            changed = true;
+            self.expand_stage(s, progress);
+        }
+        changed
+    }
+
+    /// Turns stage `s` into jobs: cached ones are taken as they are, the
+    /// rest are queued.
+    fn expand_stage(&mut self, s: usize, progress: &mut Progress) {
+        let p = self.model.pipeline;
+        let jobs = match self.model.expand(s, &self.outputs) {
+            Ok(jobs) => jobs,
+            Err(msg) => {
+                progress.line(&format!("[{}] FAILED: {msg}", p.stages[s].id));
+                let mut j = JobRecord::new(&p.stages[s].id, None, JobState::Failed);
+                j.error = Some(msg);
+                self.record.jobs.push(j);
+                self.st[s] = St::Failed;
+                return;
+            }
+        };
+        let fanned = p.stages[s].foreach.is_some();
+        if fanned {
+            progress.line(&format!(
+                "[{}] fans out over {} item(s)",
+                p.stages[s].id,
+                jobs.len()
+            ));
+        }
+        let mut outs = vec![None; jobs.len()];
+        let mut remaining = 0;
+        let mut modified = false;
+        for (i, job) in jobs.into_iter().enumerate() {
+            if !self.opts.forced[s] {
+                match self.cached(s, &job, progress) {
+                    Cached::Usable(prod) => {
+                        outs[i] = Some(prod);
+                        continue;
+                    }
+                    Cached::Modified => {
+                        modified = true;
+                        continue;
+                    }
+                    Cached::Absent => {}
+                }
+            }
+            remaining += 1;
+            self.queue.push((job, i));
+        }
+        self.st[s] = match (remaining, modified) {
+            (0, true) => St::Failed,
+            (0, false) => St::Done(collect(fanned, outs)),
+            _ => St::Active {
+                outs,
+                remaining,
+                failed: modified,
+            },
+        };
+        if let St::Done(o) = &self.st[s] {
+            self.outputs[s] = Some(o.clone());
+        }
+    }
+
+    /// What the workspace holds for `job` of stage `s`, recorded: a usable
+    /// artifact, one changed after it was published (the job fails), or
+    /// nothing usable (the job runs).
+    fn cached(&mut self, s: usize, job: &JobPlan, progress: &mut Progress) -> Cached {
+        let p = self.model.pipeline;
+        let label = job.label(p);
+        match self.model.lookup(job) {
+            Ok(Some(prod)) => {
+                progress.line(&format!("[{label}] cached {}", prod.dir.display()));
+                let mut j = JobRecord::new(
+                    &p.stages[s].id,
+                    job.item.as_ref().map(|i| i.index),
+                    JobState::Cached,
+                );
+                j.key = Some(job.key.clone());
+                j.artifact = Some(prod.dir.clone());
+                self.record.jobs.push(j);
+                Cached::Usable(prod)
+            }
+            Ok(None) => Cached::Absent,
+            Err(Unusable::Stale(why)) => {
+                progress.line(&format!(
+                    "[{label}] the published artifact is not usable ({why}); rerunning"
+                ));
+                Cached::Absent
+            }
+            Err(Unusable::Modified(why)) => {
+                let msg = format!("{why} (`urbangs run --force {}`)", p.stages[s].id);
+                progress.line(&format!("[{label}] FAILED: {msg}"));
+                let mut j = JobRecord::new(
+                    &p.stages[s].id,
+                    job.item.as_ref().map(|i| i.index),
+                    JobState::Failed,
+                );
+                j.key = Some(job.key.clone());
+                j.error = Some(msg);
+                self.record.jobs.push(j);
+                Cached::Modified
+            }
+        }
+    }
+
+    /// Starts what the executor has room for, in plan order.
+    fn start_queued(
+        &mut self,
+        exec: &mut dyn Executor,
+        progress: &mut Progress,
+    ) -> anyhow::Result<()> {
+        let (p, ws) = (self.model.pipeline, self.model.ws);
+        let mut i = 0;
+        while i < self.queue.len() {
+            let (job, _) = &self.queue[i];
+            let id = self.next_id;
+            let launch = make_launch(self.model, job, id, &self.run_id, &self.log_dir);
+            match exec.try_start(launch)? {
+                Some(_) => i += 1,
+                None => {
+                    self.next_id += 1;
+                    let (job, _slot) = self.queue.remove(i);
+                    let label = job.label(p);
+                    let stem = file_stem(&label);
+                    let log = self.log_dir.join(format!("{stem}.log"));
+                    progress.line(&format!("[{label}] running (log {})", log.display()));
+                    progress.start(
+                        id,
+                        &label,
+                        self.log_dir.join(format!("{stem}.events.jsonl")),
+                    );
+                    let mut j = JobRecord::new(
+                        &p.stages[job.stage].id,
+                        job.item.as_ref().map(|i| i.index),
+                        JobState::Running,
+                    );
+                    j.key = Some(job.key.clone());
+                    j.log = Some(log.clone());
+                    self.record.jobs.push(j);
+                    let staging = ws.partial_dir(&p.stages[job.stage].id, &job.key, &self.run_id);
+                    self.running.insert(
+                        id,
+                        Running {
+                            job,
+                            label,
+                            record: self.record.jobs.len() - 1,
+                            staging,
+                            log,
+                        },
+                    );
+                    self.save()?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Waits briefly for jobs to finish, then verifies and publishes each
+    /// (or records why it failed) and completes the stages they finish.
+    fn collect_finished(
+        &mut self,
+        exec: &mut dyn Executor,
+        progress: &mut Progress,
+    ) -> anyhow::Result<()> {
+        let p = self.model.pipeline;
         for f in exec.wait(Duration::from_millis(100)) {
-            let Some(r) = running.remove(&f.id) else {
+            let Some(r) = self.running.remove(&f.id) else {
                 continue;
             };
             progress.finish(f.id);
             let s = r.job.stage;
-            let result = finish_job(model, &r, &f, progress);
-            let j = &mut record.jobs[r.record];
+            let result = finish_job(self.model, &r, &f, progress);
+            let j = &mut self.record.jobs[r.record];
             fill_exit(j, &f);
             let St::Active {
                 outs,
                 remaining,
                 failed,
-            } = &mut st[s]
+            } = &mut self.st[s]
             else {
                 unreachable!("a running job's stage is active");
             };
@@ -311,55 +405,69 @@ pub fn run(
                 }
             }
             if *remaining == 0 {
-                st[s] = if *failed {
+                self.st[s] = if *failed {
                     St::Failed
                 } else {
                     let o = collect(p.stages[s].foreach.is_some(), std::mem::take(outs));
-                    outputs[s] = Some(o.clone());
+                    self.outputs[s] = Some(o.clone());
                     St::Done(o)
                 };
             }
-            record.save(&ws.runs())?;
+            self.save()?;
         }
-        progress.tick();
+        Ok(())
     }
 
-    record.status = if interrupted {
-        RunStatus::Interrupted
-    } else if record
-        .jobs
-        .iter()
-        .any(|j| matches!(j.state, JobState::Failed | JobState::Blocked))
-    {
-        RunStatus::Failed
-    } else {
-        RunStatus::Ok
-    };
-    record.finished_unix = Some(workspace::unix_now());
-    record.jobs.sort_by_key(|j| {
-        (
-            p.order
-                .iter()
-                .position(|&s| p.stages[s].id == j.stage)
-                .unwrap_or(usize::MAX),
-            j.item,
-        )
-    });
-    let record_path = record.save(&ws.runs())?;
-    progress.line(&format!(
-        "run {run_id}: {} executed, {} cached, {} failed{}",
-        record.executed,
-        record.cached,
-        record.failed,
-        match record.status {
-            RunStatus::Interrupted => " (interrupted)",
-            _ => "",
-        }
-    ));
-    Ok(Outcome {
-        status: record.status,
-        record_path,
-    })
+    /// The run's status, its jobs in pipeline order, the final record.
+    fn finish(mut self, interrupted: bool, progress: &mut Progress) -> anyhow::Result<Outcome> {
+        let p = self.model.pipeline;
+        let record = &mut self.record;
+        record.status = if interrupted {
+            RunStatus::Interrupted
+        } else if record
+            .jobs
+            .iter()
+            .any(|j| matches!(j.state, JobState::Failed | JobState::Blocked))
+        {
+            RunStatus::Failed
+        } else {
+            RunStatus::Ok
+        };
+        record.finished_unix = Some(workspace::unix_now());
+        record.jobs.sort_by_key(|j| {
+            (
+                p.order
+                    .iter()
+                    .position(|&s| p.stages[s].id == j.stage)
+                    .unwrap_or(usize::MAX),
+                j.item,
+            )
+        });
+        let record_path = self.save()?;
+        let record = &self.record;
+        progress.line(&format!(
+            "run {}: {} executed, {} cached, {} failed{}",
+            self.run_id,
+            record.executed,
+            record.cached,
+            record.failed,
+            match record.status {
+                RunStatus::Interrupted => " (interrupted)",
+                _ => "",
+            }
+        ));
+        Ok(Outcome {
+            status: record.status,
+            record_path,
+        })
+    }
+}
+
+/// What [`Scheduler::cached`] found.
+enum Cached {
+    Usable(Produced),
+    Modified,
+    Absent,
 }
 
 fn collect(fanned: bool, outs: Vec<Option<Produced>>) -> StageOutput {
