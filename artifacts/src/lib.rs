@@ -7,8 +7,9 @@
 //! * [`colmap`]: COLMAP sparse models (binary and text);
 //! * [`npy`]: float arrays in NumPy `.npy` files.
 //!
-//! Typed artifacts (scene, model, priors, plan, mesh, metrics) each have a
-//! module of their own that owns its kind name and schema version.
+//! Typed artifacts (scene, model, priors, partition plan, mesh, metrics)
+//! each have a module of their own that owns its kind name and schema
+//! version.
 
 pub mod colmap;
 pub mod lpips_weights;
@@ -17,7 +18,7 @@ pub mod mesh;
 pub mod metrics;
 pub mod model;
 pub mod npy;
-pub mod plan;
+pub mod partition_plan;
 pub mod ply;
 pub mod ply_mesh;
 pub mod prior_maps;

@@ -4,7 +4,7 @@
 //! Flow of `urbangs run`: [`pipeline`] parses and checks `pipeline.yaml`
 //! (with `--set` overrides and `${global}` references), [`stageinfo`] asks
 //! every stage executable to `--describe` itself, [`params`] resolves each
-//! stage's parameters against those defaults, [`plan`] turns a stage whose
+//! stage's parameters against those defaults, [`jobs`] turns a stage whose
 //! inputs are ready into jobs with cache keys ([`cache`]), [`run`] schedules
 //! them on an [`executor`] and publishes verified outputs into the
 //! [`workspace`], while [`progress`] draws bars and [`record`] writes the
@@ -17,9 +17,9 @@ pub mod cli;
 pub mod dag;
 pub mod executor;
 pub mod gc;
+pub mod jobs;
 pub mod params;
 pub mod pipeline;
-pub mod plan;
 pub mod progress;
 pub mod record;
 pub mod reference;

@@ -15,7 +15,7 @@ use urbangs_artifacts::protocol::StageSpec;
 
 use crate::cache::{self, Unusable};
 use crate::executor::{Executor, Finished, Launch};
-use crate::plan::{JobPlan, Model, Produced, StageOutput};
+use crate::jobs::{JobPlan, Model, Produced, StageOutput};
 use crate::progress::Progress;
 use crate::record::{JobRecord, JobState, RunRecord, RunStatus};
 use crate::signals;

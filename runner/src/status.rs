@@ -4,7 +4,7 @@
 
 use serde::Serialize;
 
-use crate::plan::{JobPlan, Model, Produced, StageOutput};
+use crate::jobs::{JobPlan, Model, Produced, StageOutput};
 use crate::record::{JobRecord, JobState, RunRecord};
 
 pub enum JobView {

@@ -11,7 +11,7 @@ mod runner_common;
 use runner_common::{Env, jobs};
 use urbangs_artifacts::metrics::Metrics;
 use urbangs_artifacts::model::read_model;
-use urbangs_artifacts::plan::Plan;
+use urbangs_artifacts::partition_plan::Plan;
 
 const PIPELINE: &str = r#"
 dataset: {from: synth, path: null, kind: mill19}

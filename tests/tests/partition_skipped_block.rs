@@ -10,7 +10,7 @@ use std::collections::BTreeSet;
 
 use runner_common::{Env, jobs};
 use urbangs_artifacts::model::read_model;
-use urbangs_artifacts::plan::Plan;
+use urbangs_artifacts::partition_plan::Plan;
 use urbangs_engine::gaussians::Gaussians;
 
 fn pipeline(min_views: usize) -> String {

@@ -11,7 +11,7 @@ use std::time::Instant;
 use runner_common::{Env, jobs};
 use slurm_common::Slurm;
 use urbangs_artifacts::metrics::Metrics;
-use urbangs_artifacts::plan::Plan;
+use urbangs_artifacts::partition_plan::Plan;
 
 #[test]
 fn full_pipeline_runs_under_slurm() {

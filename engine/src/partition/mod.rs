@@ -13,7 +13,7 @@
 //! * [`layout`]: frame + contraction + grid: "which block is this world
 //!   point in";
 //! * [`visibility`]: the SSIM-with-a-block-removed measurements for `B_vis`;
-//! * [`plan`]: all of the above for one model and set of views;
+//! * [`planner`]: all of the above for one model and set of views;
 //! * [`merge`]: per-block models back into one, by ownership;
 //! * [`picture`]: the top-down picture of blocks, Gaussians and cameras;
 //! * [`seams`]: PSNR along projected block boundaries vs away from them.
@@ -28,7 +28,7 @@ pub mod grid;
 pub mod layout;
 pub mod merge;
 pub mod picture;
-pub mod plan;
+pub mod planner;
 pub mod seams;
 pub mod visibility;
 
@@ -38,7 +38,7 @@ pub use frame::GroundFrame;
 pub use grid::{BlockGrid, EdgeRule};
 pub use layout::Layout;
 pub use merge::{BlockSource, MergedBlock, merge_blocks};
-pub use plan::{PlanParams, PlanResult, plan};
+pub use planner::{PlanParams, PlanResult, plan};
 
 /// Two blocks split at world x = 0 (the foreground box ±10 is symmetric,
 /// z up): the layout the merge and seam tests share.

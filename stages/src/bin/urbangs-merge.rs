@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use urbangs_artifacts::model::{self, read_model, write_model};
-use urbangs_artifacts::plan::Plan;
+use urbangs_artifacts::partition_plan::Plan;
 use urbangs_engine::gaussians::Gaussians;
 use urbangs_engine::partition::{BlockSource, merge_blocks};
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};

@@ -32,7 +32,7 @@ use urbangs_artifacts::lpips_weights::{BUILT_IN_NAME, built_in_alex_lpips, load_
 use urbangs_artifacts::metrics::{self, BandAway, Metrics, SeamView, Seams, ViewMetrics};
 use urbangs_artifacts::model::{GAUSSIANS_FILE, load_any, read_model, require_gaussians};
 use urbangs_artifacts::npy;
-use urbangs_artifacts::plan::Plan;
+use urbangs_artifacts::partition_plan::Plan;
 use urbangs_artifacts::ply_mesh::{read_ply_mesh, read_ply_points};
 use urbangs_artifacts::protocol::Event;
 use urbangs_artifacts::scene::{Scene, Split};

@@ -1,6 +1,6 @@
 //! `urbangs-partition`: the (pruned) coarse model and the scene's training
 //! views → the partition plan, with its top-down picture. The planning is
-//! `urbangs_engine::partition::plan`; this binary maps parameters and files.
+//! `urbangs_engine::partition::planner`; this binary maps parameters and files.
 
 use std::process::ExitCode;
 
@@ -8,7 +8,7 @@ use anyhow::{Context, bail};
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 use urbangs_artifacts::model::{read_model, require_gaussians};
-use urbangs_artifacts::plan::{self, Plan, PlannedBlock, PlannedView};
+use urbangs_artifacts::partition_plan::{self, Plan, PlannedBlock, PlannedView};
 use urbangs_artifacts::scene::{Scene, Split};
 use urbangs_engine::partition::{EdgeRule, PlanParams, picture, plan as plan_partition};
 use urbangs_engine::raster::RenderOptions;
@@ -102,8 +102,8 @@ impl Stage for Partition {
             required: true,
         },
     ];
-    const OUTPUT_KIND: &'static str = plan::KIND;
-    const OUTPUT_SCHEMA: u32 = plan::SCHEMA_VERSION;
+    const OUTPUT_KIND: &'static str = partition_plan::KIND;
+    const OUTPUT_SCHEMA: u32 = partition_plan::SCHEMA_VERSION;
     type Params = PartitionParams;
 
     fn validate(p: &PartitionParams) -> anyhow::Result<()> {
@@ -206,7 +206,7 @@ impl Stage for Partition {
             &result.contracted_cameras,
             p.picture_size,
         );
-        let path = ctx.out_dir().join(plan::PICTURE_FILE);
+        let path = ctx.out_dir().join(partition_plan::PICTURE_FILE);
         image::RgbImage::from_raw(pic.size as u32, pic.size as u32, pic.rgb)
             .expect("picture buffer matches its size")
             .save(&path)

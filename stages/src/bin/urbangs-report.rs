@@ -27,7 +27,7 @@ use serde::{Deserialize, Serialize};
 use urbangs_artifacts::manifest::Manifest;
 use urbangs_artifacts::metrics::Metrics;
 use urbangs_artifacts::model::{read_model, read_model_info};
-use urbangs_artifacts::plan::{PICTURE_FILE, Plan};
+use urbangs_artifacts::partition_plan::{PICTURE_FILE, Plan};
 use urbangs_artifacts::ply_mesh::read_ply_mesh;
 use urbangs_artifacts::report::plot::{Series, line_plot};
 use urbangs_artifacts::report::{

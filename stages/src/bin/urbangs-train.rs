@@ -13,7 +13,7 @@ use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use urbangs_artifacts::model::{KIND, SCHEMA_VERSION, read_model, write_model};
-use urbangs_artifacts::plan::Plan;
+use urbangs_artifacts::partition_plan::Plan;
 use urbangs_artifacts::priors::Priors as PriorsArtifact;
 use urbangs_artifacts::scene::{Scene, Split};
 use urbangs_engine::densify::{PruneSchedule, PruneScorer};
