@@ -468,298 +468,15 @@ pub fn import_scene(
         .iter()
         .map(|p| load_part(p, &mut notes))
         .collect::<Result<_, _>>()?;
-    let rule = match (&opts.split, layout.parts.iter().any(|p| p.split.is_some())) {
-        (None, true) => None,
-        (None, false) => Some(SplitRule::Llff { hold: 8 }),
-        (Some(_), true) => {
-            return Err(SceneError::Invalid(format!(
-                "a '{}' dataset takes its test split from val/; remove the split parameter",
-                opts.kind.name()
-            )));
-        }
-        (Some(r), false) => Some(r.clone()),
-    };
-
-    // Views: (part, image id), checked for duplicate names across parts.
-    let mut by_name: BTreeMap<&str, (usize, u32)> = BTreeMap::new();
-    let mut duplicates = Vec::new();
-    for (pi, part) in parts.iter().enumerate() {
-        for im in part.model.images.values() {
-            if let Some((opi, oid)) = by_name.insert(&im.name, (pi, im.id)) {
-                duplicates.push(format!(
-                    "'{}' (image ids {oid} in {} and {} in {})",
-                    im.name,
-                    parts[opi].model_file.display(),
-                    im.id,
-                    part.model_file.display()
-                ));
-            }
-        }
-    }
-    if !duplicates.is_empty() {
-        return Err(SceneError::Invalid(format!(
-            "{} duplicate image name(s): {}; every view needs its own image",
-            duplicates.len(),
-            first_few(&duplicates)
-        )));
-    }
-    // Name order is the view order of the artifact.
-    let order: Vec<(usize, u32)> = by_name.values().copied().collect();
-    let mut splits = vec![Split::Train; order.len()];
-    if let Some(rule) = &rule {
-        let keyed: Vec<(u32, &str)> = order
-            .iter()
-            .map(|&(p, id)| (id, parts[p].model.images[&id].name.as_str()))
-            .collect();
-        splits = rule.assign(&keyed)?;
-    }
-    for (k, &(p, _)) in order.iter().enumerate() {
-        if let Some(s) = parts[p].split {
-            splits[k] = s;
-        }
-    }
-
-    // Files on disk: all missing ones reported at once.
-    let mut missing = Vec::new();
-    for &(p, id) in &order {
-        let name = &parts[p].model.images[&id].name;
-        if !parts[p].images_dir.join(name).is_file() {
-            missing.push(name.clone());
-        }
-    }
-    if !missing.is_empty() {
-        let dirs: HashSet<String> = order
-            .iter()
-            .map(|&(p, _)| parts[p].images_dir.display().to_string())
-            .collect();
-        let mut dirs: Vec<String> = dirs.into_iter().collect();
-        dirs.sort();
-        return Err(SceneError::Invalid(format!(
-            "{} of {} images listed in the model are missing from {}: {}",
-            missing.len(),
-            order.len(),
-            dirs.join(", "),
-            first_few(&missing)
-        )));
-    }
-
-    // Cameras: one plan per (part, camera, source size).
-    let mut plans: HashMap<(usize, u32, u32, u32), CameraPlan> = HashMap::new();
-    let mut pending = Vec::with_capacity(order.len());
-    let mut masks_missing = 0usize;
-    for &(p, id) in &order {
-        let im = &parts[p].model.images[&id];
-        let cam = &parts[p].model.cameras[&im.camera_id];
-        let path = parts[p].images_dir.join(&im.name);
-        let (w, h) = image::image_dimensions(&path)
-            .map_err(|e| SceneError::file(&path, format!("cannot read the image size: {e}")))?;
-        check_size(&path, cam, (w, h), &mut warnings)?;
-        let key = (p, cam.id, w, h);
-        let plan = match plans.get(&key) {
-            Some(plan) => *plan,
-            None => {
-                let model_cam = distorted_camera(cam)?;
-                let full = model_cam
-                    .rescaled(w, h)
-                    .undistorted_intrinsics()
-                    .map_err(|e| {
-                        SceneError::Invalid(format!(
-                            "camera {} of {}: {e}",
-                            cam.id,
-                            parts[p].model_file.display()
-                        ))
-                    })?;
-                let (sw, sh) = opts.resolution.apply(full.width, full.height);
-                let plan = CameraPlan {
-                    model_cam,
-                    stored: full.rescaled(sw, sh),
-                    scale: sw as f64 / full.width as f64,
-                };
-                plans.insert(key, plan);
-                plan
-            }
-        };
-        let mask = match &opts.masks {
-            Some(dir) => {
-                let m = find_mask(dir, &im.name);
-                masks_missing += m.is_none() as usize;
-                m
-            }
-            None => None,
-        };
-        pending.push(Pending {
-            part: p,
-            image_id: id,
-            path,
-            mask,
-            plan,
-            source_size: [w, h],
-        });
-    }
-    if let Some(dir) = &opts.masks {
-        if masks_missing == order.len() {
-            return Err(SceneError::file(
-                dir,
-                "no mask matches any image name; masks must have the image's name (any extension)",
-            ));
-        }
-        if masks_missing > 0 {
-            warnings.push(format!(
-                "{masks_missing} of {} views have no mask in {}; they are used whole",
-                order.len(),
-                dir.display()
-            ));
-        }
-    }
-
-    // Poses.
-    let mut views = Vec::with_capacity(order.len());
-    for (k, pend) in pending.iter().enumerate() {
-        let im = &parts[pend.part].model.images[&pend.image_id];
-        let what = format!(
-            "{}: image {} '{}'",
-            parts[pend.part].model_file.display(),
-            im.id,
-            im.name
-        );
-        let qvec = checked_quat(im.qvec, &what, &mut warnings)?;
-        views.push(View {
-            name: im.name.clone(),
-            colmap_id: im.id,
-            split: splits[k],
-            camera: Camera {
-                intrinsics: pend.plan.stored,
-                pose: Pose {
-                    qvec,
-                    tvec: im.tvec,
-                },
-            },
-            image: format!("images/{k:05}.png"),
-            mask: pend.mask.as_ref().map(|_| format!("masks/{k:05}.png")),
-            source_size: pend.source_size,
-            gt_depth: None,
-            gt_normal: None,
-        });
-    }
-
-    // Points of the parts that are not test-only (Mill-19's val model has
-    // its own points, which must not leak into training).
-    let mut points = SparsePoints::default();
-    let mut index: Vec<IdIndex> = Vec::with_capacity(parts.len());
-    let mut dropped_points = 0usize;
-    for part in &parts {
-        let mut ids = Vec::new();
-        let used = if part.split == Some(Split::Test) {
-            None
-        } else {
-            ids.reserve(part.model.points3d.len());
-            Some(part.model.points3d.values())
-        };
-        for pt in used.into_iter().flatten() {
-            if !pt.xyz.iter().all(|v| v.is_finite()) {
-                dropped_points += 1;
-                continue;
-            }
-            ids.push((pt.id, points.len() as u32));
-            points.xyz.push(pt.xyz.map(|v| v as f32));
-            points.rgb.push(pt.rgb);
-            points.error.push(pt.error as f32);
-            points.track_len.push(pt.track.len() as u32);
-        }
-        index.push(IdIndex::new(ids));
-    }
-    if dropped_points > 0 {
-        warnings.push(format!(
-            "{dropped_points} points with non-finite coordinates dropped"
-        ));
-    }
-    if points.is_empty() {
-        warnings.push(
-            "the model has no 3D points; training will start from a random initialisation".into(),
-        );
-    }
-
-    // Correspondences, in the stored (undistorted, resized) pixels.
-    let mut obs = Correspondences {
-        offsets: Vec::with_capacity(views.len() + 1),
-        ..Default::default()
-    };
-    obs.offsets.push(0);
-    let (mut dangling, mut unprojectable) = (0usize, 0usize);
-    for pend in &pending {
-        let im = &parts[pend.part].model.images[&pend.image_id];
-        let st = &pend.plan.stored;
-        for kp in &im.points2d {
-            let Some(pid) = kp.point3d_id else { continue };
-            let Some(idx) = index[pend.part].get(pid) else {
-                if parts[pend.part].split != Some(Split::Test) {
-                    dangling += 1;
-                }
-                continue;
-            };
-            match pend.plan.model_cam.normalised(kp.xy) {
-                Some([u, v]) => {
-                    obs.point.push(idx);
-                    obs.xy
-                        .push([(st.fx * u + st.cx) as f32, (st.fy * v + st.cy) as f32]);
-                }
-                None => unprojectable += 1,
-            }
-        }
-        obs.offsets.push(obs.point.len() as u64);
-    }
-    if dangling > 0 {
-        warnings.push(format!(
-            "{dangling} keypoints reference 3D points missing from points3D; ignored"
-        ));
-    }
-    if unprojectable > 0 {
-        warnings.push(format!(
-            "{unprojectable} keypoints could not be undistorted; ignored"
-        ));
-    }
-
-    // Images and masks, in parallel.
-    std::fs::create_dir_all(out.join("images")).map_err(|e| SceneError::io(out, e))?;
-    if opts.masks.is_some() {
-        std::fs::create_dir_all(out.join("masks")).map_err(|e| SceneError::io(out, e))?;
-    }
-    let done = AtomicU64::new(0);
-    let total = pending.len() as u64;
-    pending.par_iter().zip(views.par_iter()).try_for_each(
-        |(pend, view)| -> Result<(), SceneError> {
-            let st = pend.plan.stored;
-            let img = decode(&pend.path)?.into_rgb8();
-            let (w, h) = img.dimensions();
-            let rgb = resample(img.into_raw(), w, h, 3, &pend.plan);
-            write_png(
-                &out.join(&view.image),
-                &rgb,
-                st.width,
-                st.height,
-                image::ExtendedColorType::Rgb8,
-            )?;
-            if let (Some(src), Some(rel)) = (&pend.mask, &view.mask) {
-                let m = decode(src)?.into_luma8();
-                if m.dimensions() != (w, h) {
-                    return Err(SceneError::file(
-                        src,
-                        format!("mask is {}x{}, its image is {w}x{h}", m.width(), m.height()),
-                    ));
-                }
-                let grey = resample(m.into_raw(), w, h, 1, &pend.plan);
-                write_png(
-                    &out.join(rel),
-                    &grey,
-                    st.width,
-                    st.height,
-                    image::ExtendedColorType::L8,
-                )?;
-            }
-            progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
-            Ok(())
-        },
-    )?;
+    let rule = split_rule(opts, &layout)?;
+    let order = view_order(&parts)?;
+    let splits = assign_splits(&parts, &order, rule.as_ref())?;
+    check_images_exist(&parts, &order)?;
+    let pending = plan_views(&parts, &order, opts, &mut warnings)?;
+    let mut views = posed_views(&parts, &pending, &splits, &mut warnings)?;
+    let (points, index) = training_points(&parts, &mut warnings);
+    let obs = correspondences(&parts, &pending, &index, &mut warnings);
+    write_images(out, opts, &pending, &views, progress)?;
 
     let gt = match &layout.gt {
         Some(g) => Some(carry_gt(g, out, &mut views)?),
@@ -816,6 +533,368 @@ pub fn import_scene(
         info: scene.info,
         notes,
     })
+}
+
+/// The rule that splits the views, or `None` when the layout's parts say
+/// (Mill-19's `val/`), in which case a split parameter is refused.
+fn split_rule(opts: &ImportOptions, layout: &Layout) -> Result<Option<SplitRule>, SceneError> {
+    match (&opts.split, layout.parts.iter().any(|p| p.split.is_some())) {
+        (None, true) => Ok(None),
+        (None, false) => Ok(Some(SplitRule::Llff { hold: 8 })),
+        (Some(_), true) => Err(SceneError::Invalid(format!(
+            "a '{}' dataset takes its test split from val/; remove the split parameter",
+            opts.kind.name()
+        ))),
+        (Some(r), false) => Ok(Some(r.clone())),
+    }
+}
+
+/// The views as (part, image id) in name order, which is the view order of
+/// the artifact; image names must be unique across parts.
+fn view_order(parts: &[LoadedPart]) -> Result<Vec<(usize, u32)>, SceneError> {
+    let mut by_name: BTreeMap<&str, (usize, u32)> = BTreeMap::new();
+    let mut duplicates = Vec::new();
+    for (pi, part) in parts.iter().enumerate() {
+        for im in part.model.images.values() {
+            if let Some((opi, oid)) = by_name.insert(&im.name, (pi, im.id)) {
+                duplicates.push(format!(
+                    "'{}' (image ids {oid} in {} and {} in {})",
+                    im.name,
+                    parts[opi].model_file.display(),
+                    im.id,
+                    part.model_file.display()
+                ));
+            }
+        }
+    }
+    if !duplicates.is_empty() {
+        return Err(SceneError::Invalid(format!(
+            "{} duplicate image name(s): {}; every view needs its own image",
+            duplicates.len(),
+            first_few(&duplicates)
+        )));
+    }
+    Ok(by_name.values().copied().collect())
+}
+
+/// Each view's split: by `rule`, and a part's own split where it has one.
+fn assign_splits(
+    parts: &[LoadedPart],
+    order: &[(usize, u32)],
+    rule: Option<&SplitRule>,
+) -> Result<Vec<Split>, SceneError> {
+    let mut splits = vec![Split::Train; order.len()];
+    if let Some(rule) = rule {
+        let keyed: Vec<(u32, &str)> = order
+            .iter()
+            .map(|&(p, id)| (id, parts[p].model.images[&id].name.as_str()))
+            .collect();
+        splits = rule.assign(&keyed)?;
+    }
+    for (k, &(p, _)) in order.iter().enumerate() {
+        if let Some(s) = parts[p].split {
+            splits[k] = s;
+        }
+    }
+    Ok(splits)
+}
+
+/// Every image the models list is on disk; all missing ones are reported
+/// at once.
+fn check_images_exist(parts: &[LoadedPart], order: &[(usize, u32)]) -> Result<(), SceneError> {
+    let mut missing = Vec::new();
+    for &(p, id) in order {
+        let name = &parts[p].model.images[&id].name;
+        if !parts[p].images_dir.join(name).is_file() {
+            missing.push(name.clone());
+        }
+    }
+    if missing.is_empty() {
+        return Ok(());
+    }
+    let dirs: HashSet<String> = order
+        .iter()
+        .map(|&(p, _)| parts[p].images_dir.display().to_string())
+        .collect();
+    let mut dirs: Vec<String> = dirs.into_iter().collect();
+    dirs.sort();
+    Err(SceneError::Invalid(format!(
+        "{} of {} images listed in the model are missing from {}: {}",
+        missing.len(),
+        order.len(),
+        dirs.join(", "),
+        first_few(&missing)
+    )))
+}
+
+/// Per view, its source image and mask and the camera plan it is stored
+/// with: one plan per (part, camera, source size).
+fn plan_views(
+    parts: &[LoadedPart],
+    order: &[(usize, u32)],
+    opts: &ImportOptions,
+    warnings: &mut Vec<String>,
+) -> Result<Vec<Pending>, SceneError> {
+    let mut plans: HashMap<(usize, u32, u32, u32), CameraPlan> = HashMap::new();
+    let mut pending = Vec::with_capacity(order.len());
+    let mut masks_missing = 0usize;
+    for &(p, id) in order {
+        let im = &parts[p].model.images[&id];
+        let cam = &parts[p].model.cameras[&im.camera_id];
+        let path = parts[p].images_dir.join(&im.name);
+        let (w, h) = image::image_dimensions(&path)
+            .map_err(|e| SceneError::file(&path, format!("cannot read the image size: {e}")))?;
+        check_size(&path, cam, (w, h), warnings)?;
+        let key = (p, cam.id, w, h);
+        let plan = match plans.get(&key) {
+            Some(plan) => *plan,
+            None => {
+                let plan = camera_plan(cam, (w, h), opts.resolution, &parts[p].model_file)?;
+                plans.insert(key, plan);
+                plan
+            }
+        };
+        let mask = match &opts.masks {
+            Some(dir) => {
+                let m = find_mask(dir, &im.name);
+                masks_missing += m.is_none() as usize;
+                m
+            }
+            None => None,
+        };
+        pending.push(Pending {
+            part: p,
+            image_id: id,
+            path,
+            mask,
+            plan,
+            source_size: [w, h],
+        });
+    }
+    if let Some(dir) = &opts.masks {
+        if masks_missing == order.len() {
+            return Err(SceneError::file(
+                dir,
+                "no mask matches any image name; masks must have the image's name (any extension)",
+            ));
+        }
+        if masks_missing > 0 {
+            warnings.push(format!(
+                "{masks_missing} of {} views have no mask in {}; they are used whole",
+                order.len(),
+                dir.display()
+            ));
+        }
+    }
+    Ok(pending)
+}
+
+/// The lens of `cam` and the pinhole a `w × h` image of it is stored with.
+fn camera_plan(
+    cam: &colmap::Camera,
+    (w, h): (u32, u32),
+    resolution: Resolution,
+    model_file: &Path,
+) -> Result<CameraPlan, SceneError> {
+    let model_cam = distorted_camera(cam)?;
+    let full = model_cam
+        .rescaled(w, h)
+        .undistorted_intrinsics()
+        .map_err(|e| {
+            SceneError::Invalid(format!(
+                "camera {} of {}: {e}",
+                cam.id,
+                model_file.display()
+            ))
+        })?;
+    let (sw, sh) = resolution.apply(full.width, full.height);
+    Ok(CameraPlan {
+        model_cam,
+        stored: full.rescaled(sw, sh),
+        scale: sw as f64 / full.width as f64,
+    })
+}
+
+/// The views of the artifact: name, split, stored camera and pose.
+fn posed_views(
+    parts: &[LoadedPart],
+    pending: &[Pending],
+    splits: &[Split],
+    warnings: &mut Vec<String>,
+) -> Result<Vec<View>, SceneError> {
+    let mut views = Vec::with_capacity(pending.len());
+    for (k, pend) in pending.iter().enumerate() {
+        let im = &parts[pend.part].model.images[&pend.image_id];
+        let what = format!(
+            "{}: image {} '{}'",
+            parts[pend.part].model_file.display(),
+            im.id,
+            im.name
+        );
+        let qvec = checked_quat(im.qvec, &what, warnings)?;
+        views.push(View {
+            name: im.name.clone(),
+            colmap_id: im.id,
+            split: splits[k],
+            camera: Camera {
+                intrinsics: pend.plan.stored,
+                pose: Pose {
+                    qvec,
+                    tvec: im.tvec,
+                },
+            },
+            image: format!("images/{k:05}.png"),
+            mask: pend.mask.as_ref().map(|_| format!("masks/{k:05}.png")),
+            source_size: pend.source_size,
+            gt_depth: None,
+            gt_normal: None,
+        });
+    }
+    Ok(views)
+}
+
+/// The points of the parts that are not test-only (Mill-19's val model has
+/// its own points, which must not leak into training), and per part the
+/// index from COLMAP point id to scene point.
+fn training_points(
+    parts: &[LoadedPart],
+    warnings: &mut Vec<String>,
+) -> (SparsePoints, Vec<IdIndex>) {
+    let mut points = SparsePoints::default();
+    let mut index: Vec<IdIndex> = Vec::with_capacity(parts.len());
+    let mut dropped_points = 0usize;
+    for part in parts {
+        let mut ids = Vec::new();
+        let used = if part.split == Some(Split::Test) {
+            None
+        } else {
+            ids.reserve(part.model.points3d.len());
+            Some(part.model.points3d.values())
+        };
+        for pt in used.into_iter().flatten() {
+            if !pt.xyz.iter().all(|v| v.is_finite()) {
+                dropped_points += 1;
+                continue;
+            }
+            ids.push((pt.id, points.len() as u32));
+            points.xyz.push(pt.xyz.map(|v| v as f32));
+            points.rgb.push(pt.rgb);
+            points.error.push(pt.error as f32);
+            points.track_len.push(pt.track.len() as u32);
+        }
+        index.push(IdIndex::new(ids));
+    }
+    if dropped_points > 0 {
+        warnings.push(format!(
+            "{dropped_points} points with non-finite coordinates dropped"
+        ));
+    }
+    if points.is_empty() {
+        warnings.push(
+            "the model has no 3D points; training will start from a random initialisation".into(),
+        );
+    }
+    (points, index)
+}
+
+/// Each view's keypoints with a 3D point, in the stored (undistorted,
+/// resized) pixels.
+fn correspondences(
+    parts: &[LoadedPart],
+    pending: &[Pending],
+    index: &[IdIndex],
+    warnings: &mut Vec<String>,
+) -> Correspondences {
+    let mut obs = Correspondences {
+        offsets: Vec::with_capacity(pending.len() + 1),
+        ..Default::default()
+    };
+    obs.offsets.push(0);
+    let (mut dangling, mut unprojectable) = (0usize, 0usize);
+    for pend in pending {
+        let im = &parts[pend.part].model.images[&pend.image_id];
+        let st = &pend.plan.stored;
+        for kp in &im.points2d {
+            let Some(pid) = kp.point3d_id else { continue };
+            let Some(idx) = index[pend.part].get(pid) else {
+                if parts[pend.part].split != Some(Split::Test) {
+                    dangling += 1;
+                }
+                continue;
+            };
+            match pend.plan.model_cam.normalised(kp.xy) {
+                Some([u, v]) => {
+                    obs.point.push(idx);
+                    obs.xy
+                        .push([(st.fx * u + st.cx) as f32, (st.fy * v + st.cy) as f32]);
+                }
+                None => unprojectable += 1,
+            }
+        }
+        obs.offsets.push(obs.point.len() as u64);
+    }
+    if dangling > 0 {
+        warnings.push(format!(
+            "{dangling} keypoints reference 3D points missing from points3D; ignored"
+        ));
+    }
+    if unprojectable > 0 {
+        warnings.push(format!(
+            "{unprojectable} keypoints could not be undistorted; ignored"
+        ));
+    }
+    obs
+}
+
+/// Writes every view's image (and mask) resampled into its stored camera,
+/// in parallel.
+fn write_images(
+    out: &Path,
+    opts: &ImportOptions,
+    pending: &[Pending],
+    views: &[View],
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<(), SceneError> {
+    std::fs::create_dir_all(out.join("images")).map_err(|e| SceneError::io(out, e))?;
+    if opts.masks.is_some() {
+        std::fs::create_dir_all(out.join("masks")).map_err(|e| SceneError::io(out, e))?;
+    }
+    let done = AtomicU64::new(0);
+    let total = pending.len() as u64;
+    pending.par_iter().zip(views.par_iter()).try_for_each(
+        |(pend, view)| -> Result<(), SceneError> {
+            let st = pend.plan.stored;
+            let img = decode(&pend.path)?.into_rgb8();
+            let (w, h) = img.dimensions();
+            let rgb = resample(img.into_raw(), w, h, 3, &pend.plan);
+            write_png(
+                &out.join(&view.image),
+                &rgb,
+                st.width,
+                st.height,
+                image::ExtendedColorType::Rgb8,
+            )?;
+            if let (Some(src), Some(rel)) = (&pend.mask, &view.mask) {
+                let m = decode(src)?.into_luma8();
+                if m.dimensions() != (w, h) {
+                    return Err(SceneError::file(
+                        src,
+                        format!("mask is {}x{}, its image is {w}x{h}", m.width(), m.height()),
+                    ));
+                }
+                let grey = resample(m.into_raw(), w, h, 1, &pend.plan);
+                write_png(
+                    &out.join(rel),
+                    &grey,
+                    st.width,
+                    st.height,
+                    image::ExtendedColorType::L8,
+                )?;
+            }
+            progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
+            Ok(())
+        },
+    )
 }
 
 /// What the dataset is, for people. A dataset another stage produced (the
