@@ -15,9 +15,10 @@ use std::path::Path;
 use gltf::json;
 use json::validation::Checked::Valid;
 use json::validation::USize64;
+use urbangs_engine::image::quantise;
 use urbangs_engine::mesh::TriangleMesh;
 
-use crate::ply_mesh::{unit_to_u8, write_ply_mesh};
+use crate::ply_mesh::write_ply_mesh;
 
 pub const KIND: &str = "mesh";
 pub const SCHEMA_VERSION: u32 = 1;
@@ -117,7 +118,7 @@ pub fn glb_bytes(mesh: &TriangleMesh) -> Result<Vec<u8>, String> {
     let colors_at = bin.len();
     for i in 0..n {
         let c = mesh.colors.get(i).copied().unwrap_or([0.5; 3]);
-        bin.extend_from_slice(&c.map(unit_to_u8));
+        bin.extend_from_slice(&c.map(quantise));
         bin.push(255);
     }
     let indices_at = bin.len();

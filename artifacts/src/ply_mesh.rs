@@ -16,6 +16,7 @@ use std::path::Path;
 
 use ply_rs_bw::parser::{Parser, Reader};
 use ply_rs_bw::ply::{Property, PropertyAccess, PropertyAccessResult};
+use urbangs_engine::image::quantise;
 use urbangs_engine::mesh::TriangleMesh;
 
 #[derive(Debug, thiserror::Error)]
@@ -278,7 +279,7 @@ pub fn write_ply_mesh(path: &Path, mesh: &TriangleMesh) -> Result<(), PlyMeshErr
             w.write_all(&v.to_le_bytes()).map_err(io)?;
         }
         if with_colors {
-            let c = mesh.colors[i].map(unit_to_u8);
+            let c = mesh.colors[i].map(quantise);
             w.write_all(&c).map_err(io)?;
         }
     }
@@ -289,11 +290,6 @@ pub fn write_ply_mesh(path: &Path, mesh: &TriangleMesh) -> Result<(), PlyMeshErr
         }
     }
     w.flush().map_err(io)
-}
-
-/// `[0, 1]` → `0..=255`, rounding, clamping out-of-range values.
-pub fn unit_to_u8(v: f32) -> u8 {
-    (v.clamp(0.0, 1.0) * 255.0).round() as u8
 }
 
 #[cfg(test)]

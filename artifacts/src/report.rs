@@ -610,7 +610,7 @@ pub fn mesh_viewer_data(mesh: &urbangs_engine::mesh::TriangleMesh, up: [f64; 3])
                 .get(i)
                 .copied()
                 .unwrap_or([0.8; 3])
-                .map(crate::ply_mesh::unit_to_u8)
+                .map(urbangs_engine::image::quantise)
         })
         .collect();
     let idx: Vec<u8> = mesh

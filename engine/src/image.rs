@@ -58,4 +58,16 @@ impl ImageF32 {
         let c = self.channels;
         &mut self.data[i..i + c]
     }
+
+    /// Every value [`quantise`]d, in the same layout.
+    pub fn to_u8(&self) -> Vec<u8> {
+        self.data.iter().map(|&v| quantise(v)).collect()
+    }
+}
+
+/// `[0, 1]` float to 8 bits, clamping out-of-range values: the one
+/// quantisation for PNG pixels, point colours and mesh colours alike.
+#[inline]
+pub fn quantise(v: f32) -> u8 {
+    (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
 }

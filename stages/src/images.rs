@@ -81,13 +81,12 @@ pub fn parse_rgb(s: &str) -> anyhow::Result<[f32; 3]> {
 /// Writes a 1-channel (grey) or 3-channel (RGB) image with values in
 /// `[0, 1]` as an 8-bit PNG.
 pub fn save_png(img: &ImageF32, path: &Path) -> anyhow::Result<()> {
-    let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
     let (w, h) = (img.width as u32, img.height as u32);
     let res = match img.channels {
-        1 => image::GrayImage::from_raw(w, h, img.data.iter().map(|&v| q(v)).collect())
+        1 => image::GrayImage::from_raw(w, h, img.to_u8())
             .expect("buffer size")
             .save(path),
-        3 => image::RgbImage::from_raw(w, h, img.data.iter().map(|&v| q(v)).collect())
+        3 => image::RgbImage::from_raw(w, h, img.to_u8())
             .expect("buffer size")
             .save(path),
         c => bail!(

@@ -335,11 +335,7 @@ fn resample(bytes: Vec<u8>, w: u32, h: u32, c: usize, plan: &CameraPlan) -> Vec<
         (bytes, w, h)
     };
     let src = to_f32(w, h, c, &bytes);
-    let out = remap_bilinear(&src, &plan.model_cam, &st);
-    out.data
-        .iter()
-        .map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
-        .collect()
+    remap_bilinear(&src, &plan.model_cam, &st).to_u8()
 }
 
 /// Hard-links `src` to `dst` where the filesystem allows, else copies.

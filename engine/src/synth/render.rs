@@ -120,10 +120,3 @@ pub fn render(scene: &Scene, cam: &Camera, samples_per_axis: u32) -> ViewRender 
         normal,
     }
 }
-
-/// `[0, 1]` float to 8 bits, the one quantisation used for PNG pixels and
-/// SfM point colours alike.
-#[inline]
-pub fn quantise(v: f32) -> u8 {
-    (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
-}

@@ -177,7 +177,7 @@ impl SfmModel {
             .zip(acc)
             .map(|(p, s)| {
                 let m = *s / p.track.len() as f64;
-                [0, 1, 2].map(|i| super::render::quantise(m[i] as f32))
+                [0, 1, 2].map(|i| crate::image::quantise(m[i] as f32))
             })
             .collect()
     }

@@ -24,10 +24,9 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 use urbangs_artifacts::colmap;
 use urbangs_artifacts::npy;
-use urbangs_engine::image::ImageF32;
+use urbangs_engine::image::{ImageF32, quantise};
 use urbangs_engine::synth::gt::{SurfacePoint, TriMesh};
 use urbangs_engine::synth::priors::PriorParams;
-use urbangs_engine::synth::render::quantise;
 use urbangs_engine::synth::{Preset, SfmModel, Split, Synth, SynthConfig, View, ViewKind};
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
 
@@ -268,10 +267,6 @@ fn colmap_model(views: &[&View], sfm: Option<(&SfmModel, &[[u8; 3]])>) -> colmap
     model
 }
 
-fn rgb8(img: &ImageF32) -> Vec<u8> {
-    img.data.iter().map(|&v| quantise(v)).collect()
-}
-
 fn write_png_u8(path: &Path, w: usize, h: usize, data: Vec<u8>) -> anyhow::Result<()> {
     let img =
         image::RgbImage::from_raw(w as u32, h as u32, data).expect("buffer matches image size");
@@ -280,7 +275,7 @@ fn write_png_u8(path: &Path, w: usize, h: usize, data: Vec<u8>) -> anyhow::Resul
 }
 
 fn write_png(path: &Path, img: &ImageF32) -> anyhow::Result<()> {
-    write_png_u8(path, img.width, img.height, rgb8(img))
+    write_png_u8(path, img.width, img.height, img.to_u8())
 }
 
 /// A perceptual blue–green–yellow ramp for depth previews (near = bright).
