@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 use super::Layout;
 use crate::camera::Camera;
 use crate::image::ImageF32;
+use crate::metrics::psnr::psnr_from_mse;
 
 /// PSNR of a region with no error.
 pub const PSNR_CAP_DB: f64 = 100.0;
@@ -118,12 +119,7 @@ pub fn boundary_band(blocks: &[Option<usize>], width: usize, radius: f64) -> Vec
 }
 
 fn psnr_of(sum_sq: f64, samples: usize) -> f64 {
-    let mse = sum_sq / samples.max(1) as f64;
-    if mse <= 0.0 {
-        PSNR_CAP_DB
-    } else {
-        (-10.0 * mse.log10()).min(PSNR_CAP_DB)
-    }
+    psnr_from_mse(sum_sq / samples.max(1) as f64).min(PSNR_CAP_DB)
 }
 
 /// Band and away PSNR of `render` against `reference` (same size, RGB) for

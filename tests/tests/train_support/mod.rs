@@ -9,6 +9,7 @@
 use urbangs_engine::densify::BackgroundSphere;
 use urbangs_engine::gaussians::Gaussians;
 use urbangs_engine::image::ImageF32;
+use urbangs_engine::metrics::psnr::psnr;
 use urbangs_engine::priors::align::{AlignParams, fit_view};
 use urbangs_engine::priors::maps::sample_depth;
 use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
@@ -147,15 +148,9 @@ pub fn mean_psnr(trainer: &Trainer, views: &[TrainView]) -> f64 {
         let (out, _) = CpuRasterizer
             .forward(&trainer.model, &v.camera, &opts)
             .unwrap();
-        let mse: f64 = out
-            .rgb
-            .data
-            .iter()
-            .zip(&v.image.data)
-            .map(|(a, b)| ((a.clamp(0.0, 1.0) - b) as f64).powi(2))
-            .sum::<f64>()
-            / out.rgb.data.len() as f64;
-        sum += -10.0 * mse.log10();
+        let mut rgb = out.rgb;
+        rgb.data.iter_mut().for_each(|x| *x = x.clamp(0.0, 1.0));
+        sum += psnr(&rgb, &v.image).unwrap();
     }
     sum / views.len() as f64
 }
