@@ -169,6 +169,26 @@ pub fn load_any(path: &Path) -> Result<Gaussians, ModelError> {
     }
 }
 
+/// The size on disk of the model [`load_any`] reads from `path`: an
+/// artifact's [`GAUSSIANS_FILE`], or the file itself.
+pub fn model_bytes(path: &Path) -> Result<u64, ModelError> {
+    let file = if path.is_dir() {
+        path.join(GAUSSIANS_FILE)
+    } else {
+        path.to_owned()
+    };
+    let meta = std::fs::metadata(&file).map_err(|source| ModelError::Io { path: file, source })?;
+    Ok(meta.len())
+}
+
+/// [`load_any`], refusing a model without Gaussians: what the stages that
+/// render or score a model take.
+pub fn load_renderable(path: &Path) -> Result<Gaussians, ModelError> {
+    let g = load_any(path)?;
+    require_gaussians(&g, path)?;
+    Ok(g)
+}
+
 /// Reads a `gaussians.safetensors` file (every parameter finite).
 pub fn read_gaussians(path: &Path) -> Result<Gaussians, ModelError> {
     let bytes = std::fs::read(path).map_err(|source| ModelError::Io {

@@ -145,6 +145,13 @@ impl StageContext {
         self.spec.device
     }
 
+    /// A pool of [`Self::threads`] threads to run the stage's work in.
+    pub fn thread_pool(&self) -> anyhow::Result<rayon::ThreadPool> {
+        Ok(rayon::ThreadPoolBuilder::new()
+            .num_threads(self.threads())
+            .build()?)
+    }
+
     /// Threads the stage may use (the executor's hint, else all cores).
     pub fn threads(&self) -> usize {
         self.spec.threads.unwrap_or_else(|| {

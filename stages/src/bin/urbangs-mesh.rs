@@ -11,7 +11,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use urbangs_artifacts::mesh::{self, write_mesh_files};
-use urbangs_artifacts::model::{load_any, require_gaussians};
+use urbangs_artifacts::model::load_renderable;
 use urbangs_artifacts::protocol::Event;
 use urbangs_artifacts::scene::{Scene, Split};
 use urbangs_engine::mesh::fusion::{DepthSource, default_params, render_fusion_frame};
@@ -79,9 +79,8 @@ impl Stage for MeshStage {
         }
         let model_path = ctx.input("model")?.to_path_buf();
         let scene_path = ctx.input("scene")?.to_path_buf();
-        let gaussians = load_any(&model_path)
+        let gaussians = load_renderable(&model_path)
             .with_context(|| format!("loading the model {}", model_path.display()))?;
-        require_gaussians(&gaussians, &model_path)?;
         let scene = Scene::read(&scene_path)?;
         let views = subsample(scene.split_indices(Split::Train), params.max_views);
         if views.is_empty() {
@@ -112,9 +111,7 @@ impl Stage for MeshStage {
             format!("scene radius {radius}; set --voxel-length/--sdf-trunc/--depth-trunc")
         })?;
 
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(ctx.threads())
-            .build()?;
+        let pool = ctx.thread_pool()?;
         let mut valid_pixels = 0usize;
         let fuse_start = Instant::now();
         for (done, &v) in views.iter().enumerate() {

@@ -11,15 +11,15 @@
 
 use std::process::ExitCode;
 
-use anyhow::{Context, anyhow, bail};
+use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
-use urbangs_artifacts::model::{load_any, require_gaussians};
+use urbangs_artifacts::model::load_renderable;
 use urbangs_artifacts::npy;
 use urbangs_artifacts::protocol::Event;
 use urbangs_artifacts::scene::Scene;
 use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
 use urbangs_engine::viz::{depth_preview, normal_preview};
-use urbangs_stages::images::{save_png, select_views};
+use urbangs_stages::images::{parse_rgb, save_png, select_views};
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
 
 #[derive(clap::Args, Serialize, Deserialize, Clone, Debug)]
@@ -67,20 +67,11 @@ impl Stage for RenderStage {
                 OUTPUTS.join(", ")
             );
         }
-        let bg: Vec<f32> = params
-            .background
-            .split(',')
-            .map(|s| s.trim().parse::<f32>())
-            .collect::<Result<_, _>>()
-            .map_err(|_| anyhow!("--background '{}' is not r,g,b", params.background))?;
-        let background: [f32; 3] = bg
-            .try_into()
-            .map_err(|_| anyhow!("--background needs three values r,g,b"))?;
+        let background = parse_rgb(&params.background)?;
         let model_path = ctx.input("model")?.to_path_buf();
         let scene_path = ctx.input("scene")?.to_path_buf();
-        let gaussians = load_any(&model_path)
+        let gaussians = load_renderable(&model_path)
             .with_context(|| format!("loading the model {}", model_path.display()))?;
-        require_gaussians(&gaussians, &model_path)?;
         let scene = Scene::read(&scene_path)?;
         let views = select_views(&scene, &params.views)?;
         let out = ctx.out_dir().to_path_buf();
@@ -91,9 +82,7 @@ impl Stage for RenderStage {
             background,
             ..Default::default()
         };
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(ctx.threads())
-            .build()?;
+        let pool = ctx.thread_pool()?;
         for (done, &v) in views.iter().enumerate() {
             let view = &scene.views()[v];
             let (r, _) = pool

@@ -62,9 +62,7 @@ impl Stage for SynthStage {
 
     fn run(ctx: &mut StageContext, params: &SynthParams) -> anyhow::Result<()> {
         let config = config(params)?;
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(ctx.threads())
-            .build()?;
+        let pool = ctx.thread_pool()?;
         pool.install(|| generate(ctx, config, params))
     }
 }
