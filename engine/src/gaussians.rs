@@ -184,7 +184,9 @@ pub fn logit(p: f32) -> f32 {
     (p / (1.0 - p)).ln()
 }
 
-fn retain_chunks(buf: &mut Vec<f32>, width: usize, keep: &[bool]) {
+/// Keeps the rows of `buf` (rows of `width` values, one per entry of
+/// `keep`) whose `keep` is true, in order, in place.
+pub(crate) fn retain_chunks(buf: &mut Vec<f32>, width: usize, keep: &[bool]) {
     let mut write = 0;
     for (i, &k) in keep.iter().enumerate() {
         if k {
