@@ -11,10 +11,14 @@ use urbangs_engine::metrics::lpips::{AlexLpips, Tensor};
 /// Where users put the weights by default, relative to the data directory.
 pub const DEFAULT_FILE_NAME: &str = "alexnet_lpips_v0.1.safetensors";
 
+/// The environment variable that names other weights (the metrics stage's
+/// `lpips_weights` default).
+pub const WEIGHTS_ENV: &str = "URBANGS_LPIPS_WEIGHTS";
+
 #[derive(Debug, thiserror::Error)]
 pub enum LpipsWeightsError {
     #[error(
-        "{path}: cannot read LPIPS weights ({source}); omit lpips_weights to use the built-in {DEFAULT_FILE_NAME}"
+        "{path}: cannot read LPIPS weights ({source}); omit lpips_weights (and {WEIGHTS_ENV}) to use the built-in {DEFAULT_FILE_NAME}"
     )]
     Io {
         path: String,
@@ -82,6 +86,15 @@ pub fn load_alex_lpips(path: &Path) -> Result<AlexLpips, LpipsWeightsError> {
 /// The network with the built-in weights.
 pub fn built_in_alex_lpips() -> Result<AlexLpips, LpipsWeightsError> {
     network(f32_tensors(BUILT_IN, BUILT_IN_NAME)?, BUILT_IN_NAME)
+}
+
+/// The network from `weights` when given, else from the built-in weights,
+/// and what to call its weights in messages.
+pub fn alex_lpips(weights: Option<&Path>) -> Result<(String, AlexLpips), LpipsWeightsError> {
+    match weights {
+        Some(path) => Ok((path.display().to_string(), load_alex_lpips(path)?)),
+        None => Ok((BUILT_IN_NAME.to_owned(), built_in_alex_lpips()?)),
+    }
 }
 
 fn network(tensors: HashMap<String, Tensor>, label: &str) -> Result<AlexLpips, LpipsWeightsError> {

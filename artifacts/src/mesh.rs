@@ -18,7 +18,7 @@ use json::validation::USize64;
 use urbangs_engine::image::quantise;
 use urbangs_engine::mesh::TriangleMesh;
 
-use crate::ply_mesh::write_ply_mesh;
+use crate::ply_mesh::{PlyMeshError, read_ply_mesh, write_ply_mesh};
 
 pub const KIND: &str = "mesh";
 pub const SCHEMA_VERSION: u32 = 1;
@@ -238,6 +238,11 @@ pub fn write_glb(path: &Path, mesh: &TriangleMesh) -> Result<(), MeshExportError
         path: path.display().to_string(),
         source,
     })
+}
+
+/// The mesh of a mesh artifact (its [`PLY_FILE`]).
+pub fn read_mesh(dir: &Path) -> Result<TriangleMesh, PlyMeshError> {
+    read_ply_mesh(&dir.join(PLY_FILE))
 }
 
 /// Writes `mesh.ply`, `mesh.glb` and `mesh.json` (the given statistics

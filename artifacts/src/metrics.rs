@@ -15,6 +15,9 @@
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
+use urbangs_engine::metrics::geometry::GeometryReport;
+use urbangs_engine::metrics::image::ViewScores;
+use urbangs_engine::partition::seams::{SeamOutcome, SeamScore};
 
 pub const KIND: &str = "metrics";
 pub const SCHEMA_VERSION: u32 = 1;
@@ -27,6 +30,17 @@ pub struct ViewMetrics {
     pub psnr: Option<f64>,
     pub ssim: Option<f64>,
     pub lpips: Option<f64>,
+}
+
+impl ViewMetrics {
+    pub fn new(name: &str, s: &ViewScores) -> ViewMetrics {
+        ViewMetrics {
+            name: name.to_owned(),
+            psnr: Some(s.psnr),
+            ssim: Some(s.ssim),
+            lpips: s.lpips,
+        }
+    }
 }
 
 /// Wall time and peak memory of one stage, from the run records.
@@ -48,6 +62,23 @@ pub struct SeamView {
     /// The reference model (never partitioned) on the same pixels.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reference: Option<BandAway>,
+}
+
+impl SeamView {
+    /// The scores of view `name`, and the reference model's on its pixels.
+    fn new(name: &str, s: &SeamScore, reference: Option<&SeamScore>) -> SeamView {
+        SeamView {
+            name: name.to_owned(),
+            band_pixels: s.band_pixels as u64,
+            away_pixels: s.away_pixels as u64,
+            psnr_band: s.psnr_band,
+            psnr_away: s.psnr_away,
+            reference: reference.map(|r| BandAway {
+                psnr_band: r.psnr_band,
+                psnr_away: r.psnr_away,
+            }),
+        }
+    }
 }
 
 /// PSNR in the boundary band and away from it.
@@ -80,6 +111,32 @@ pub struct Seams {
 }
 
 impl Seams {
+    /// An empty check with a band of `band_fraction` of the image width.
+    pub fn new(band_fraction: f64) -> Seams {
+        Seams {
+            band_fraction,
+            ..Default::default()
+        }
+    }
+
+    /// Adds what the check found for view `name`, whose surface depth came
+    /// from `depth` (`depth` lists each source once, in order).
+    pub fn add(&mut self, name: &str, outcome: SeamOutcome, depth: &str) {
+        let mut sources: Vec<&str> = self.depth.split('+').filter(|d| !d.is_empty()).collect();
+        if !sources.contains(&depth) {
+            sources.push(depth);
+            sources.sort_unstable();
+            self.depth = sources.join("+");
+        }
+        match outcome {
+            SeamOutcome::Straddles { score, reference } => {
+                self.views
+                    .push(SeamView::new(name, &score, reference.as_ref()))
+            }
+            SeamOutcome::OneBlock => self.not_straddling.push(name.to_owned()),
+        }
+    }
+
     /// Fills the means from `views`.
     pub fn summarise(mut self) -> Seams {
         self.psnr_band = mean(self.views.iter().map(|v| Some(v.psnr_band)));
@@ -101,6 +158,25 @@ impl Seams {
             _ => None,
         };
         self
+    }
+
+    /// One line for the log: how many of `test_views` straddle, and the
+    /// (summarised) means.
+    pub fn summary_line(&self, test_views: usize) -> String {
+        format!(
+            "seams: {} of {test_views} test views straddle a block boundary; PSNR band {} vs away {}{}",
+            self.views.len(),
+            cell(self.psnr_band, 4),
+            cell(self.psnr_away, 4),
+            match (self.reference, self.excess_deficit()) {
+                (Some(r), Some(d)) => format!(
+                    "; the reference model on the same pixels: band {} vs away {} (excess band deficit {d:+.2} dB)",
+                    cell(Some(r.psnr_band), 4),
+                    cell(Some(r.psnr_away), 4)
+                ),
+                _ => String::new(),
+            }
+        )
     }
 
     /// How many dB the band falls further behind the rest than it does for
@@ -159,6 +235,47 @@ impl Metrics {
             notes,
             ..Default::default()
         }
+    }
+
+    /// Fills precision, recall, F1 and dTau, with a note on the ICP
+    /// alignment when it ran.
+    pub fn set_geometry(&mut self, r: &GeometryReport) {
+        self.precision = Some(r.precision);
+        self.recall = Some(r.recall);
+        self.f1 = Some(r.f1);
+        self.dtau = Some(r.dtau);
+        if let Some(s) = &r.icp {
+            self.notes.push(format!(
+                "icp: mesh aligned to the GT with scale {:.6}, translation {:?}",
+                s.scale, s.translation
+            ));
+        }
+    }
+
+    /// Adds the (summarised) seam check, with a note when no test view
+    /// straddles a block boundary.
+    pub fn add_seams(&mut self, seams: Seams) {
+        if seams.views.is_empty() {
+            self.notes.push(
+                "seams: no test view straddles a block boundary (band or away region under 1 % of the view)"
+                    .into(),
+            );
+        }
+        self.seams = Some(seams);
+    }
+
+    /// One line for the log: the means over the test views.
+    pub fn summary_line(&self) -> String {
+        format!(
+            "{} test views: PSNR {} SSIM {} LPIPS {}; P {} R {} F1 {}",
+            self.views.len(),
+            cell(self.psnr, 4),
+            cell(self.ssim, 4),
+            cell(self.lpips, 4),
+            cell(self.precision, 4),
+            cell(self.recall, 4),
+            cell(self.f1, 4)
+        )
     }
 
     pub fn write(&self, dir: &Path, label: &str) -> std::io::Result<()> {

@@ -35,6 +35,7 @@ use urbangs_engine::image::ImageF32;
 use crate::colmap::ColmapError;
 use crate::manifest::{Manifest, ManifestError};
 use crate::npy::NpyError;
+use crate::ply_mesh::{PlyMeshError, read_ply_points};
 
 pub const KIND: &str = "scene";
 pub const SCHEMA_VERSION: u32 = 2;
@@ -166,6 +167,24 @@ pub struct GtGeometry {
     pub meta: Option<String>,
     /// Row-major 4×4 mapping GT coordinates into the COLMAP frame.
     pub transform: [[f64; 4]; 4],
+}
+
+/// GT points in the scene's frame, the file they came from and its
+/// [`GtGeometry::source`].
+pub struct GtPoints {
+    pub path: PathBuf,
+    pub source: String,
+    pub points: Vec<[f64; 3]>,
+}
+
+impl GtGeometry {
+    /// A point of the GT files (`points`, `mesh`) in the scene's frame.
+    pub fn to_scene(&self, q: &[f64; 3]) -> [f64; 3] {
+        let t = &self.transform;
+        let row = |r: &[f64; 4]| r[0] * q[0] + r[1] * q[1] + r[2] * q[2] + r[3];
+        let w = row(&t[3]);
+        [row(&t[0]) / w, row(&t[1]) / w, row(&t[2]) / w]
+    }
 }
 
 /// Where the scene came from, in terms that do not depend on where the
@@ -337,6 +356,19 @@ impl Scene {
             .collect()
     }
 
+    /// Indices of the test views; an error when there are none (nothing to
+    /// evaluate on).
+    pub fn test_indices(&self) -> Result<Vec<usize>, SceneError> {
+        let test = self.split_indices(Split::Test);
+        if test.is_empty() {
+            return Err(SceneError::Invalid(format!(
+                "scene {} has no test views; re-import it with a test split (llffhold or a split file)",
+                self.dir.display()
+            )));
+        }
+        Ok(test)
+    }
+
     /// The stored image of view `v` as RGB `f32` in `[0, 1]` (the 8-bit
     /// values divided by 255, as 3DGS trains on them).
     pub fn load_image(&self, v: usize) -> Result<ImageF32, SceneError> {
@@ -345,6 +377,46 @@ impl Scene {
             .map_err(|e| SceneError::file(&path, format!("cannot decode: {e}")))?
             .into_rgb8();
         Ok(to_f32(img.width(), img.height(), 3, img.as_raw()))
+    }
+
+    /// The GT point cloud in the scene's frame, if the scene carries one.
+    pub fn load_gt_points(&self) -> Result<Option<GtPoints>, PlyMeshError> {
+        let Some((gt, rel)) = self
+            .info
+            .gt
+            .as_ref()
+            .and_then(|g| Some((g, g.points.as_ref()?)))
+        else {
+            return Ok(None);
+        };
+        let path = self.dir.join(rel);
+        let points = read_ply_points(&path)?
+            .iter()
+            .map(|q| gt.to_scene(q))
+            .collect();
+        Ok(Some(GtPoints {
+            path,
+            source: gt.source.clone(),
+            points,
+        }))
+    }
+
+    /// The GT z-depth of view `v` (one channel, 0 = no surface) when the
+    /// scene carries one of `width × height`.
+    pub fn load_gt_depth(
+        &self,
+        v: usize,
+        width: usize,
+        height: usize,
+    ) -> Result<Option<ImageF32>, SceneError> {
+        let Some(rel) = &self.info.views[v].gt_depth else {
+            return Ok(None);
+        };
+        let a = crate::npy::read_f32(&self.dir.join(rel))?;
+        let fits = a.data.len() == width * height
+            && a.shape.first() == Some(&height)
+            && a.shape.get(1) == Some(&width);
+        Ok(fits.then(|| ImageF32::from_vec(width, height, 1, a.data)))
     }
 
     /// The stored mask of view `v` (one channel, 1 = keep), if it has one.

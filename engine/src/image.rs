@@ -65,9 +65,48 @@ impl ImageF32 {
     }
 }
 
+/// `left | right` as one image: rows side by side (same height and
+/// channels), for showing a render next to its reference.
+pub fn side_by_side(left: &ImageF32, right: &ImageF32) -> ImageF32 {
+    assert_eq!(
+        (left.height, left.channels),
+        (right.height, right.channels),
+        "side_by_side needs images of the same height and channels"
+    );
+    let (lw, rw) = (left.width * left.channels, right.width * right.channels);
+    let mut data = Vec::with_capacity(left.data.len() + right.data.len());
+    for y in 0..left.height {
+        data.extend_from_slice(&left.data[y * lw..(y + 1) * lw]);
+        data.extend_from_slice(&right.data[y * rw..(y + 1) * rw]);
+    }
+    ImageF32::from_vec(left.width + right.width, left.height, left.channels, data)
+}
+
 /// `[0, 1]` float to 8 bits, clamping out-of-range values: the one
 /// quantisation for PNG pixels, point colours and mesh colours alike.
 #[inline]
 pub fn quantise(v: f32) -> u8 {
     (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn side_by_side_interleaves_rows() {
+        let a = ImageF32::from_vec(1, 2, 1, vec![1.0, 2.0]);
+        let b = ImageF32::from_vec(2, 2, 1, vec![3.0, 4.0, 5.0, 6.0]);
+        let c = side_by_side(&a, &b);
+        assert_eq!((c.width, c.height), (3, 2));
+        assert_eq!(c.data, [1.0, 3.0, 4.0, 2.0, 5.0, 6.0]);
+    }
+
+    #[test]
+    fn quantise_clamps_and_rounds() {
+        assert_eq!(
+            [-1.0, 0.0, 0.5, 1.0, 2.0, f32::NAN].map(quantise),
+            [0, 0, 128, 255, 255, 0]
+        );
+    }
 }

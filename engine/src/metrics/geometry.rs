@@ -76,6 +76,23 @@ impl CropVolume {
         Ok(())
     }
 
+    /// The box `minx,miny,minz,maxx,maxy,maxz` (a stage's `--crop`),
+    /// checked.
+    pub fn aabb_from_bounds(v: &[f64]) -> Result<CropVolume, GeometryError> {
+        let [x0, y0, z0, x1, y1, z1] = v else {
+            return Err(GeometryError::Invalid(format!(
+                "crop needs 6 numbers (minx,miny,minz,maxx,maxy,maxz), got {}",
+                v.len()
+            )));
+        };
+        let c = CropVolume::Aabb {
+            min: [*x0, *y0, *z0],
+            max: [*x1, *y1, *z1],
+        };
+        c.validate()?;
+        Ok(c)
+    }
+
     pub fn contains(&self, p: &Point) -> bool {
         match self {
             CropVolume::Aabb { min, max } => (0..3).all(|i| p[i] >= min[i] && p[i] <= max[i]),
@@ -288,6 +305,34 @@ impl Default for GeometryEvalOptions {
     }
 }
 
+impl GeometryEvalOptions {
+    /// The dTau [`evaluate_mesh`] scores `gt` (uncropped) with: the given
+    /// one, else [`default_dtau`] of the GT inside the crop box. A caller
+    /// that needs it up front (to size ICP's radius) asks this.
+    pub fn resolve_dtau(&self, gt: &[Point]) -> Result<f64, GeometryError> {
+        match (self.dtau, &self.crop) {
+            (Some(t), _) => Ok(t),
+            (None, Some(c)) => default_dtau(&c.crop(gt)),
+            (None, None) => default_dtau(gt),
+        }
+    }
+
+    /// Turns ICP on, ignoring pairs more than `k` dTau apart. ICP needs its
+    /// radius up front, so dTau is fixed here (by [`Self::resolve_dtau`]).
+    pub fn with_icp_within(mut self, gt: &[Point], k: f64) -> Result<Self, GeometryError> {
+        let dtau = self.resolve_dtau(gt)?;
+        self.dtau = Some(dtau);
+        self.icp = Some(IcpOptions::new(k * dtau));
+        Ok(self)
+    }
+}
+
+/// The default threshold: `1.5 ×` the mean nearest-neighbour spacing of
+/// the (cropped) GT points.
+pub fn default_dtau(gt: &[Point]) -> Result<f64, GeometryError> {
+    Ok(1.5 * mean_nn_distance(gt)?)
+}
+
 /// What [`evaluate_mesh`] measured.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GeometryReport {
@@ -333,7 +378,7 @@ pub fn evaluate_mesh(
     let gt = crop(gt.to_vec());
     let dtau = match opts.dtau {
         Some(t) => t,
-        None => 1.5 * mean_nn_distance(&gt)?,
+        None => default_dtau(&gt)?,
     };
     let icp = match &opts.icp {
         Some(o) => {

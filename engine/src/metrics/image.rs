@@ -7,8 +7,11 @@ use serde::{Deserialize, Serialize};
 
 use super::lpips::AlexLpips;
 use super::psnr::psnr;
+use crate::camera::Camera;
+use crate::gaussians::Gaussians;
 use crate::image::ImageF32;
 use crate::loss::ssim::{SsimConvention, ssim};
+use crate::raster::{CpuRasterizer, Rasterizer, RenderOptions, RenderOutputs};
 
 /// Scores of a rendering against its reference. `psnr` is `+∞` for
 /// identical images; `lpips` is `None` when no network was given.
@@ -17,6 +20,33 @@ pub struct ViewScores {
     pub psnr: f64,
     pub ssim: f64,
     pub lpips: Option<f64>,
+}
+
+impl ViewScores {
+    /// The scores by name, the non-finite ones (a perfect view's PSNR) left
+    /// out, for formats without infinity such as JSON.
+    pub fn finite(&self) -> Vec<(&'static str, f64)> {
+        [("psnr", self.psnr), ("ssim", self.ssim)]
+            .into_iter()
+            .chain(self.lpips.map(|l| ("lpips", l)))
+            .filter(|(_, x)| x.is_finite())
+            .collect()
+    }
+}
+
+/// Renders `model` from `camera` and scores the render against `reference`.
+pub fn render_and_score(
+    model: &Gaussians,
+    camera: &Camera,
+    opts: &RenderOptions,
+    reference: &ImageF32,
+    lpips: Option<&AlexLpips>,
+) -> Result<(RenderOutputs, ViewScores), String> {
+    let (r, _) = CpuRasterizer
+        .forward(model, camera, opts)
+        .map_err(|e| e.to_string())?;
+    let s = view_scores(&r.rgb, reference, lpips)?;
+    Ok((r, s))
 }
 
 /// Compares `render` with `reference` (RGB in `[0, 1]`, same size).

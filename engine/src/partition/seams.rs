@@ -1,5 +1,5 @@
-//! Seamlessness check of a merged model (issue 9): does the image get worse
-//! where block boundaries project into it?
+//! Seamlessness check of a merged model: does the image get worse where
+//! block boundaries project into it?
 //!
 //! Every pixel's surface point (back-projected from a z-depth map) is put in
 //! its block by [`Layout::block_of`] — the same rule that decided ownership
@@ -12,14 +12,23 @@
 //! sky. PSNR is computed on each region's pooled squared error (data
 //! range 1, like the view PSNR), capped at [`PSNR_CAP_DB`] so that exact
 //! regions stay finite and JSON-representable.
+//!
+//! [`SeamCheck`] runs the check on a test view. Its surface depth is the
+//! scene's GT depth where there is one (independent of the model being
+//! judged), else the model's rendered depth where it is opaque. With a
+//! reference model (one that was never partitioned) the same band and away
+//! pixels are scored on it too, so a band that is hard for any model is not
+//! mistaken for a seam.
 
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use super::Layout;
 use crate::camera::Camera;
+use crate::gaussians::Gaussians;
 use crate::image::ImageF32;
 use crate::metrics::psnr::psnr_from_mse;
+use crate::raster::{CpuRasterizer, Rasterizer, RenderOptions, RenderOutputs};
 
 /// PSNR of a region with no error.
 pub const PSNR_CAP_DB: f64 = 100.0;
@@ -120,6 +129,76 @@ pub fn boundary_band(blocks: &[Option<usize>], width: usize, radius: f64) -> Vec
 
 fn psnr_of(sum_sq: f64, samples: usize) -> f64 {
     psnr_from_mse(sum_sq / samples.max(1) as f64).min(PSNR_CAP_DB)
+}
+
+/// The seamlessness check of a model over test views.
+pub struct SeamCheck {
+    pub layout: Layout,
+    /// Band half-width as a fraction of the image width.
+    pub band_fraction: f64,
+    /// A model that was never partitioned, scored on the same pixels.
+    pub reference: Option<Gaussians>,
+    /// How the reference is rendered (as the model was).
+    pub render: RenderOptions,
+}
+
+/// What [`SeamCheck::score_view`] found for one view.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SeamOutcome {
+    Straddles {
+        score: SeamScore,
+        /// The reference model on the same band and away pixels.
+        reference: Option<SeamScore>,
+    },
+    /// The view sees (almost) only one block.
+    OneBlock,
+}
+
+impl SeamCheck {
+    /// Scores `render` of `camera` against `truth`; `gt_depth` is the
+    /// scene's z-depth at the render's size, if it has one. Also returns
+    /// where the surface depth came from: `"gt"` or `"rendered"`.
+    pub fn score_view(
+        &self,
+        camera: &Camera,
+        render: &RenderOutputs,
+        truth: &ImageF32,
+        gt_depth: Option<ImageF32>,
+    ) -> Result<(SeamOutcome, &'static str), String> {
+        let (depth, source) = match gt_depth {
+            Some(d) => (d, "gt"),
+            None => (opaque_depth(&render.depth, &render.alpha), "rendered"),
+        };
+        let blocks = pixel_blocks(&self.layout, camera, &depth);
+        let o = SeamOptions::for_width(render.rgb.width, self.band_fraction);
+        let Some(score) = seam_score(&render.rgb, truth, &blocks, &o)? else {
+            return Ok((SeamOutcome::OneBlock, source));
+        };
+        // The reference's band and away masks are the same pixels: they
+        // depend only on `blocks`.
+        let reference = match &self.reference {
+            Some(model) => {
+                let (r, _) = CpuRasterizer
+                    .forward(model, camera, &self.render)
+                    .map_err(|e| format!("rendering the reference model: {e}"))?;
+                seam_score(&r.rgb, truth, &blocks, &o)?
+            }
+            None => None,
+        };
+        Ok((SeamOutcome::Straddles { score, reference }, source))
+    }
+}
+
+/// The rendered z-depth where the model is opaque enough (accumulated
+/// opacity ≥ 0.5) to have a surface, 0 elsewhere.
+fn opaque_depth(depth: &ImageF32, alpha: &ImageF32) -> ImageF32 {
+    let mut d = depth.clone();
+    for (x, &a) in d.data.iter_mut().zip(&alpha.data) {
+        if a < 0.5 {
+            *x = 0.0;
+        }
+    }
+    d
 }
 
 /// Band and away PSNR of `render` against `reference` (same size, RGB) for
