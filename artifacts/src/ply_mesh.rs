@@ -7,8 +7,9 @@
 //! `red green blue` (integer types are scaled from their range to `[0, 1]`)
 //! and `vertex_indices` / `vertex_index` of a `face` element (polygons are
 //! fan-triangulated). Writing is a small binary little-endian writer of our
-//! one fixed layout, so a multi-million-vertex mesh does not go through a
-//! per-vertex property map.
+//! one layout family (positions; optional normals, colours and faces), so a
+//! multi-million-vertex mesh does not go through a per-vertex property map;
+//! the mesh stage and the synthetic city's GT files both use it.
 
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Write};
@@ -246,50 +247,87 @@ pub fn read_ply_mesh(path: &Path) -> Result<TriangleMesh, PlyMeshError> {
     Ok(read_ply_geometry(path)?.into_mesh())
 }
 
-/// Writes `x y z nx ny nz [red green blue]` (float, float, uchar) vertices
-/// and `uchar int` triangle lists, binary little-endian.
-pub fn write_ply_mesh(path: &Path, mesh: &TriangleMesh) -> Result<(), PlyMeshError> {
+/// What [`write_ply`] writes: per vertex `x y z` and, when given,
+/// `nx ny nz` (floats) and `red green blue` (uchars); and, when given, a
+/// face element of `uchar int` vertex lists. What is not given is left out
+/// of the header.
+pub struct PlyContents<'a> {
+    pub comment: &'a str,
+    pub positions: &'a [[f32; 3]],
+    pub normals: Option<&'a [[f32; 3]]>,
+    pub colors: Option<&'a [[u8; 3]]>,
+    pub triangles: Option<&'a [[u32; 3]]>,
+}
+
+/// Writes a binary little-endian PLY of our one layout family.
+pub fn write_ply(path: &Path, ply: &PlyContents) -> Result<(), PlyMeshError> {
     let io = |source| PlyMeshError::Io {
         path: path.display().to_string(),
         source,
     };
-    let with_colors = !mesh.colors.is_empty();
+    let n = ply.positions.len();
     assert!(
-        !with_colors || mesh.colors.len() == mesh.positions.len(),
-        "one colour per vertex"
+        ply.normals.is_none_or(|v| v.len() == n) && ply.colors.is_none_or(|v| v.len() == n),
+        "one normal and one colour per vertex"
     );
-    let normals = mesh.vertex_normals();
-    let mut w = BufWriter::new(File::create(path).map_err(io)?);
     let mut header = format!(
-        "ply\nformat binary_little_endian 1.0\ncomment written by urbangs\nelement vertex {}\n\
-         property float x\nproperty float y\nproperty float z\n\
-         property float nx\nproperty float ny\nproperty float nz\n",
-        mesh.positions.len()
+        "ply\nformat binary_little_endian 1.0\ncomment {}\nelement vertex {n}\n\
+         property float x\nproperty float y\nproperty float z\n",
+        ply.comment
     );
-    if with_colors {
+    if ply.normals.is_some() {
+        header.push_str("property float nx\nproperty float ny\nproperty float nz\n");
+    }
+    if ply.colors.is_some() {
         header.push_str("property uchar red\nproperty uchar green\nproperty uchar blue\n");
     }
-    header.push_str(&format!(
-        "element face {}\nproperty list uchar int vertex_indices\nend_header\n",
-        mesh.triangles.len()
-    ));
+    if let Some(t) = ply.triangles {
+        header.push_str(&format!(
+            "element face {}\nproperty list uchar int vertex_indices\n",
+            t.len()
+        ));
+    }
+    header.push_str("end_header\n");
+    let mut w = BufWriter::new(File::create(path).map_err(io)?);
     w.write_all(header.as_bytes()).map_err(io)?;
-    for (i, (p, n)) in mesh.positions.iter().zip(&normals).enumerate() {
-        for v in p.iter().chain(n) {
+    for (i, p) in ply.positions.iter().enumerate() {
+        let normal = ply.normals.map(|v| &v[i]);
+        for v in p.iter().chain(normal.into_iter().flatten()) {
             w.write_all(&v.to_le_bytes()).map_err(io)?;
         }
-        if with_colors {
-            let c = mesh.colors[i].map(quantise);
-            w.write_all(&c).map_err(io)?;
+        if let Some(c) = ply.colors {
+            w.write_all(&c[i]).map_err(io)?;
         }
     }
-    for t in &mesh.triangles {
+    for t in ply.triangles.unwrap_or_default() {
         w.write_all(&[3u8]).map_err(io)?;
         for &v in t {
             w.write_all(&(v as i32).to_le_bytes()).map_err(io)?;
         }
     }
     w.flush().map_err(io)
+}
+
+/// Writes a mesh as `x y z nx ny nz [red green blue]` vertices (the normals
+/// from its faces) and its triangles.
+pub fn write_ply_mesh(path: &Path, mesh: &TriangleMesh) -> Result<(), PlyMeshError> {
+    let with_colors = !mesh.colors.is_empty();
+    assert!(
+        !with_colors || mesh.colors.len() == mesh.positions.len(),
+        "one colour per vertex"
+    );
+    let normals = mesh.vertex_normals();
+    let colors: Vec<[u8; 3]> = mesh.colors.iter().map(|c| c.map(quantise)).collect();
+    write_ply(
+        path,
+        &PlyContents {
+            comment: "written by urbangs",
+            positions: &mesh.positions,
+            normals: Some(&normals),
+            colors: with_colors.then_some(colors.as_slice()),
+            triangles: Some(&mesh.triangles),
+        },
+    )
 }
 
 #[cfg(test)]

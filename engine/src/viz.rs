@@ -1,7 +1,8 @@
 //! False-colour pictures of rendered maps, for people rather than losses:
 //! the turbo colour map, depth previews, normal previews and per-pixel
 //! error heat maps. `urbangs render` and the run report share them so a
-//! depth map looks the same wherever it is shown.
+//! depth map looks the same wherever it is shown; the synthetic city's
+//! previews of its exact depth use [`inverse_depth_preview`].
 
 use rayon::prelude::*;
 
@@ -54,6 +55,44 @@ pub fn depth_preview(d: &ImageF32) -> ImageF32 {
         if v > 0.0 {
             let c = turbo(1.0 - (v - lo) / (hi - lo));
             out.data[3 * i..3 * i + 3].copy_from_slice(&c);
+        }
+    }
+    out
+}
+
+/// A perceptual blue–green–yellow ramp of `t ∈ [0, 1]`.
+pub fn ramp(t: f64) -> [f32; 3] {
+    let stops = [
+        [0.05, 0.03, 0.25],
+        [0.15, 0.3, 0.6],
+        [0.1, 0.6, 0.55],
+        [0.55, 0.8, 0.25],
+        [0.99, 0.9, 0.15],
+    ];
+    let x = t.clamp(0.0, 1.0) * (stops.len() - 1) as f64;
+    let i = (x.floor() as usize).min(stops.len() - 2);
+    let f = x - i as f64;
+    [0, 1, 2].map(|c| (stops[i][c] * (1.0 - f) + stops[i + 1][c] * f) as f32)
+}
+
+/// Preview of an exact z-depth map (the synthetic city's GT): [`ramp`]
+/// over inverse depth from the farthest to the nearest surface (near =
+/// bright), black where there is none (depth 0). Inverse depth spreads the
+/// ramp evenly over near and far structure.
+pub fn inverse_depth_preview(depth: &ImageF32) -> ImageF32 {
+    let inv: Vec<f64> = depth
+        .data
+        .iter()
+        .map(|&z| if z > 0.0 { 1.0 / z as f64 } else { 0.0 })
+        .collect();
+    let (lo, hi) = inv
+        .iter()
+        .filter(|&&d| d > 0.0)
+        .fold((f64::INFINITY, 0.0f64), |(a, b), &d| (a.min(d), b.max(d)));
+    let mut out = ImageF32::zeros(depth.width, depth.height, 3);
+    for (px, &d) in out.data.chunks_exact_mut(3).zip(&inv) {
+        if d > 0.0 {
+            px.copy_from_slice(&ramp((d - lo) / (hi - lo).max(1e-12)));
         }
     }
     out

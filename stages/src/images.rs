@@ -1,12 +1,11 @@
 //! What several stages do with views and pictures: pick views of a scene by
-//! a user's description (`test`, `train`, `all`, `test:N`, names or stems)
-//! and write `ImageF32`s as 8-bit PNGs.
+//! a user's description (`test`, `train`, `all`, `test:N`, names or stems),
+//! read a background colour, and write `ImageF32`s as 8-bit PNGs (with
+//! `urbangs_artifacts::png::save_png`, re-exported here).
 
-use std::path::Path;
-
-use anyhow::{Context, anyhow, bail};
+use anyhow::{anyhow, bail};
+pub use urbangs_artifacts::png::save_png;
 use urbangs_artifacts::scene::{Scene, Split};
-use urbangs_engine::image::ImageF32;
 
 /// Indices of the views `spec` names: `test`, `train`, `all`, `test:N` /
 /// `train:N` / `all:N` (at most N of them, evenly spaced, first and last
@@ -76,25 +75,6 @@ pub fn parse_rgb(s: &str) -> anyhow::Result<[f32; 3]> {
         .map_err(|_| anyhow!("background '{s}' is not r,g,b"))?;
     v.try_into()
         .map_err(|_| anyhow!("background '{s}' needs three values r,g,b"))
-}
-
-/// Writes a 1-channel (grey) or 3-channel (RGB) image with values in
-/// `[0, 1]` as an 8-bit PNG.
-pub fn save_png(img: &ImageF32, path: &Path) -> anyhow::Result<()> {
-    let (w, h) = (img.width as u32, img.height as u32);
-    let res = match img.channels {
-        1 => image::GrayImage::from_raw(w, h, img.to_u8())
-            .expect("buffer size")
-            .save(path),
-        3 => image::RgbImage::from_raw(w, h, img.to_u8())
-            .expect("buffer size")
-            .save(path),
-        c => bail!(
-            "cannot write a {c}-channel image as PNG ({})",
-            path.display()
-        ),
-    };
-    res.with_context(|| format!("writing {}", path.display()))
 }
 
 #[cfg(test)]
