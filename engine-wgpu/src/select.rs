@@ -2,9 +2,9 @@
 //! type over both engines, so stages stay generic-free.
 //!
 //! `auto` picks wgpu when a real GPU (discrete, integrated or virtual)
-//! adapter exists and the CPU engine otherwise: on a software adapter
-//! (lavapipe) the raster benchmark measured the CPU engine faster
-//! (`cargo bench -p urbangs-wgpu --bench raster`, README table).
+//! adapter exists and the CPU engine otherwise: a software adapter
+//! (lavapipe) is slower than the CPU engine at the same work
+//! (`cargo bench -p urbangs-wgpu --bench raster`; docs/benchmarks.md).
 
 use urbangs_engine::camera::Camera;
 use urbangs_engine::gaussians::Gaussians;
@@ -12,9 +12,13 @@ use urbangs_engine::raster::{
     CpuContext, CpuRasterizer, GaussianGrads, OutputGrads, RasterError, Rasterizer, RenderOptions,
     RenderOutputs,
 };
+use urbangs_engine::train::engine::{TrainState, TrainingEngine};
+use urbangs_engine::train::host::HostEngine;
+use urbangs_engine::train::trainer::{TrainError, cpu_engine};
 
 use crate::device::{GpuDevice, list_adapters};
 use crate::raster::{WgpuContext, WgpuRasterizer};
+use crate::resident::{DeviceEngine, VIEW_CACHE_BYTES};
 
 /// What the user asked for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -75,6 +79,33 @@ impl AnyRasterizer {
                     _ => Ok(AnyRasterizer::Cpu(CpuRasterizer)),
                 }
             }
+        }
+    }
+
+    /// The training engine of this engine, starting from `state`: the
+    /// CPU engine, or the device-resident one on the wgpu device.
+    pub fn training_engine(
+        &self,
+        state: TrainState,
+    ) -> Result<Box<dyn TrainingEngine>, TrainError> {
+        Ok(match self {
+            AnyRasterizer::Cpu(_) => cpu_engine(state),
+            AnyRasterizer::Wgpu(r) => Box::new(DeviceEngine::new(r, state, VIEW_CACHE_BYTES)?),
+        })
+    }
+
+    /// The wgpu rasteriser behind a host training engine (losses, Adam and
+    /// density control on the CPU, images and gradients read back every
+    /// step): the path the device-resident engine replaced, kept for
+    /// comparisons. The CPU engine for a CPU rasteriser.
+    pub fn host_training_engine(&self, state: TrainState) -> Box<dyn TrainingEngine> {
+        match self {
+            AnyRasterizer::Cpu(_) => cpu_engine(state),
+            AnyRasterizer::Wgpu(r) => Box::new(HostEngine::new(
+                r.as_ref().clone(),
+                format!("{} (host loop)", self.describe()),
+                state,
+            )),
         }
     }
 

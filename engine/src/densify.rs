@@ -13,8 +13,9 @@
 //!   large. A hard cap bounds the model size: when the candidates would
 //!   exceed it, the ones with the largest gradients win. Background (sky)
 //!   Gaussians are never densified: the seeded sky already covers every
-//!   view at its design resolution, and letting it densify grew the sky to
-//!   73 % of the synthetic `small` city's coarse model.
+//!   view at its design resolution, so densifying it would only grow the sky
+//!   at the expense of the scene (and size SAGP's cells from the sky
+//!   sphere).
 //! * Prune: opacity below `min_opacity`, and (after the first opacity reset)
 //!   Gaussians larger than `max_screen_size` pixels on screen or than
 //!   `big_world_fraction · extent` in the world — except background (sky)
@@ -373,8 +374,10 @@ fn max_scale(model: &Gaussians, i: usize) -> f32 {
 }
 
 /// A standard normal sample (Box–Muller; `rand` alone has no normal
-/// distribution and one formula is not worth a dependency).
-fn normal<R: Rng>(rng: &mut R) -> f32 {
+/// distribution and one formula is not worth a dependency). Split samples
+/// draw three per sample, sources in index order: a device engine that
+/// draws them the same way splits exactly as this module does.
+pub fn normal<R: Rng>(rng: &mut R) -> f32 {
     let u1: f64 = 1.0 - rng.random::<f64>(); // (0, 1]
     let u2: f64 = rng.random::<f64>();
     ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32

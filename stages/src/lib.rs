@@ -28,6 +28,7 @@ use urbangs_artifacts::manifest::{ArtifactWriter, MANIFEST_FILE, Manifest, Produ
 use urbangs_artifacts::protocol::{EventSink, FanoutItem, InputRef, StageSpec};
 
 pub mod images;
+pub mod view;
 
 /// A named input a stage consumes.
 #[derive(Clone, Copy, Debug)]
@@ -63,6 +64,14 @@ pub trait Stage {
     }
 
     fn run(ctx: &mut StageContext, params: &Self::Params) -> anyhow::Result<()>;
+
+    /// External programs the stage drives, name → version. They are part
+    /// of the stage's identity: `--describe` reports them and the runner
+    /// puts them in the cache key, so another version of a tool reruns
+    /// the stage.
+    fn tools() -> BTreeMap<String, String> {
+        BTreeMap::new()
+    }
 }
 
 /// What a running stage sees: its inputs, output and work directories, its
@@ -306,6 +315,7 @@ fn describe<S: Stage>() -> anyhow::Result<Value> {
         "output_schema": S::OUTPUT_SCHEMA,
         "outputs": S::OUTPUTS,
         "version": env!("CARGO_PKG_VERSION"),
+        "tools": S::tools(),
         "inputs": inputs,
         "param_docs": param_docs::<S>(&params),
         "params": params,
@@ -732,5 +742,6 @@ mod tests {
         assert_eq!(v["outputs"], serde_json::json!(["model.ply"]));
         assert_eq!(v["params"], serde_json::json!({ "write": false }));
         assert_eq!(v["version"], env!("CARGO_PKG_VERSION"));
+        assert_eq!(v["tools"], serde_json::json!({}));
     }
 }
