@@ -1,7 +1,13 @@
 //! Helpers shared by the end-to-end tests in `tests/tests/`: locating the
-//! built executables and the read-only fixtures in `../shared/data`.
+//! built executables and the read-only fixtures in `../shared/data`,
+//! running stages, and the tiny synthetic city (imported, and trained
+//! briefly) that the stage tests share, made once per test binary.
 
-use std::path::PathBuf;
+use std::ffi::OsStr;
+use std::fmt::Debug;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
 
 /// The workspace root (the directory holding `pipeline.yaml`).
 pub fn workspace_root() -> PathBuf {
@@ -60,6 +66,142 @@ pub fn stage_bin(name: &str) -> PathBuf {
         assert!(status.success(), "building the stage binaries failed");
     });
     bin(name)
+}
+
+/// Runs stage executable `bin` (`urbangs-mesh`, ...) with `args`; its
+/// output, whatever its exit status.
+pub fn run_stage<I, S>(bin: &str, args: I) -> Output
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<OsStr>,
+{
+    Command::new(stage_bin(bin))
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("running {bin}: {e}"))
+}
+
+/// [`run_stage`], asserting that the stage succeeded.
+pub fn run_stage_ok<I, S>(bin: &str, args: I) -> Output
+where
+    I: IntoIterator<Item = S> + Clone + Debug,
+    S: AsRef<OsStr>,
+{
+    let out = run_stage(bin, args.clone());
+    assert_ok(format!("{bin} {args:?}"), &out);
+    out
+}
+
+/// Runs `cmd`, asserting that it succeeded.
+pub fn run_ok(cmd: &mut Command) -> Output {
+    let out = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("running {cmd:?}: {e}"));
+    assert_ok(&cmd, &out);
+    out
+}
+
+/// Panics unless `out` is a success, naming `what` ran and showing its
+/// stdout and stderr.
+pub fn assert_ok(what: impl Debug, out: &Output) {
+    assert!(
+        out.status.success(),
+        "{what:?} failed ({}):\n{}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn utf8(p: &Path) -> &str {
+    p.to_str().expect("temporary paths are UTF-8")
+}
+
+/// The `tiny` synthetic city (seed 0) as the pipeline makes it: the dataset
+/// (`urbangs-synth`) and its scene (`urbangs-colmap-import --kind mill19`).
+/// Shared: tests write their outputs elsewhere.
+pub struct TinyCity {
+    _dir: tempfile::TempDir,
+    pub dataset: PathBuf,
+    pub scene: PathBuf,
+}
+
+/// The tiny city, made once per test binary.
+pub fn tiny_city() -> &'static TinyCity {
+    static CITY: OnceLock<TinyCity> = OnceLock::new();
+    CITY.get_or_init(|| {
+        let dir = tempfile::tempdir_in(target_tmp()).expect("a temporary directory");
+        let dataset = dir.path().join("dataset");
+        let scene = dir.path().join("scene");
+        run_stage_ok(
+            "urbangs-synth",
+            ["--preset", "tiny", "--seed", "0", "--out", utf8(&dataset)],
+        );
+        run_stage_ok(
+            "urbangs-colmap-import",
+            [
+                "--kind",
+                "mill19",
+                "--dataset",
+                utf8(&dataset),
+                "--out",
+                utf8(&scene),
+            ],
+        );
+        TinyCity {
+            _dir: dir,
+            dataset,
+            scene,
+        }
+    })
+}
+
+/// [`tiny_city`] with a model: a 100-iteration coarse training on it.
+pub struct TrainedCity {
+    _dir: tempfile::TempDir,
+    pub dataset: &'static Path,
+    pub scene: &'static Path,
+    pub model: PathBuf,
+}
+
+/// The trained tiny city, made once per test binary.
+pub fn tiny_trained_city() -> &'static TrainedCity {
+    static CITY: OnceLock<TrainedCity> = OnceLock::new();
+    CITY.get_or_init(|| {
+        let city = tiny_city();
+        let dir = tempfile::tempdir_in(target_tmp()).expect("a temporary directory");
+        let model = dir.path().join("model");
+        run_stage_ok(
+            "urbangs-train",
+            [
+                "--mode",
+                "coarse",
+                "--iterations",
+                "100",
+                "--scene",
+                utf8(&city.scene),
+                "--out",
+                utf8(&model),
+            ],
+        );
+        TrainedCity {
+            _dir: dir,
+            dataset: &city.dataset,
+            scene: &city.scene,
+            model,
+        }
+    })
+}
+
+/// `target/tmp`, where the shared fixtures live (a statically held
+/// temporary directory is never dropped; `cargo clean` removes these).
+fn target_tmp() -> PathBuf {
+    let dir = bin_dir()
+        .parent()
+        .expect("target/<profile> has a parent")
+        .join("tmp");
+    std::fs::create_dir_all(&dir).expect("creating target/tmp");
+    dir
 }
 
 /// Whether a test can use an external tool (`present`). Without it the

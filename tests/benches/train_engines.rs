@@ -26,6 +26,7 @@ use anyhow::Context;
 use urbangs_artifacts::scene::{Scene, Split};
 use urbangs_engine::bench::cpu_seconds;
 use urbangs_engine::densify::OpacityPruner;
+use urbangs_engine::metrics::psnr;
 use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
 use urbangs_engine::train::engine::{TrainState, TrainingEngine};
 use urbangs_engine::train::host::HostEngine;
@@ -112,15 +113,9 @@ fn psnr(t: &Trainer, views: &[TrainView]) -> f64 {
         let (out, _) = CpuRasterizer
             .forward(&state.model, &v.camera, &opts)
             .unwrap();
-        let mse = out
-            .rgb
-            .data
-            .iter()
-            .zip(&v.image.data)
-            .map(|(a, b)| ((a.clamp(0.0, 1.0) - b) as f64).powi(2))
-            .sum::<f64>()
-            / out.rgb.data.len() as f64;
-        sum += -10.0 * mse.log10();
+        let mut rgb = out.rgb;
+        rgb.data.iter_mut().for_each(|x| *x = x.clamp(0.0, 1.0));
+        sum += psnr::psnr(&rgb, &v.image).unwrap();
     }
     sum / views.len().max(1) as f64
 }

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use urbangs_tests::{shared_data, stage_bin};
+use urbangs_tests::{assert_ok, shared_data, stage_bin};
 
 /// blake3 of every file under `dir`, by relative path.
 fn snapshot(dir: &Path) -> BTreeMap<PathBuf, String> {
@@ -59,11 +59,7 @@ fn refused(out: &Output, needle: &str) {
 }
 
 fn ok(out: &Output) {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_ok("the stage", out);
 }
 
 #[test]

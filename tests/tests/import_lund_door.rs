@@ -104,27 +104,22 @@ fn lund_door_imports_with_sub_half_pixel_reprojection() {
 fn stage_binary_writes_a_readable_scene_artifact() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("scene");
-    let status = std::process::Command::new(urbangs_tests::stage_bin("urbangs-colmap-import"))
-        .arg("--dataset")
-        .arg(shared("lund_door"))
-        .args([
-            "--kind",
-            "colmap",
-            "--width",
-            "200",
-            "--split",
-            "ratio",
-            "--eval-ratio",
-            "0.25",
-        ])
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        status.status.success(),
-        "{}",
-        String::from_utf8_lossy(&status.stderr)
+    urbangs_tests::run_ok(
+        std::process::Command::new(urbangs_tests::stage_bin("urbangs-colmap-import"))
+            .arg("--dataset")
+            .arg(shared("lund_door"))
+            .args([
+                "--kind",
+                "colmap",
+                "--width",
+                "200",
+                "--split",
+                "ratio",
+                "--eval-ratio",
+                "0.25",
+            ])
+            .arg("--out")
+            .arg(&out),
     );
     let scene = Scene::read(&out).unwrap();
     urbangs_artifacts::manifest::Manifest::read(&out)

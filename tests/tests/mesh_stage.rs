@@ -3,75 +3,30 @@
 //! city's exact surface samples (`gt/points.ply`) and check the bad-input
 //! paths name what to fix.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
-use urbangs_artifacts::ply_mesh::{read_ply_mesh, read_ply_points};
+use urbangs_artifacts::ply_mesh::read_ply_mesh;
 use urbangs_artifacts::scene::Scene;
 use urbangs_engine::metrics::geometry::PointIndex;
-
-fn run(bin: &str, args: &[&str]) -> std::process::Output {
-    Command::new(urbangs_tests::stage_bin(bin))
-        .args(args)
-        .output()
-        .unwrap_or_else(|e| panic!("running {bin}: {e}"))
-}
-
-fn ok(bin: &str, args: &[&str]) {
-    let o = run(bin, args);
-    assert!(
-        o.status.success(),
-        "{bin} {args:?} failed:\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
+use urbangs_tests::{run_stage, run_stage_ok, tiny_trained_city};
 
 fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 temp path")
 }
 
-/// (temp dir, scene, model).
-fn trained_city() -> (tempfile::TempDir, PathBuf, PathBuf) {
-    let dir = tempfile::tempdir().unwrap();
-    let ds = dir.path().join("ds");
-    let scene = dir.path().join("scene");
-    let model = dir.path().join("model");
-    ok(
-        "urbangs-synth",
-        &["--preset", "tiny", "--seed", "0", "--out", s(&ds)],
-    );
-    ok(
-        "urbangs-colmap-import",
-        &["--kind", "mill19", "--dataset", s(&ds), "--out", s(&scene)],
-    );
-    ok(
-        "urbangs-train",
-        &[
-            "--mode",
-            "coarse",
-            "--iterations",
-            "100",
-            "--scene",
-            s(&scene),
-            "--out",
-            s(&model),
-        ],
-    );
-    (dir, scene, model)
-}
-
 #[test]
 fn fused_mesh_lies_on_the_synthetic_city() {
-    let (dir, scene_dir, model) = trained_city();
+    let city = tiny_trained_city();
+    let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("mesh");
     let t = std::time::Instant::now();
-    ok(
+    run_stage_ok(
         "urbangs-mesh",
-        &[
+        [
             "--model",
-            s(&model),
+            s(&city.model),
             "--scene",
-            s(&scene_dir),
+            s(city.scene),
             "--out",
             s(&out),
         ],
@@ -91,18 +46,12 @@ fn fused_mesh_lies_on_the_synthetic_city() {
     assert!(stats["blocks"].as_u64().unwrap() > 0);
 
     // GT surface samples, mapped into the COLMAP frame.
-    let scene = Scene::read(&scene_dir).unwrap();
-    let gt_info = scene.info.gt.as_ref().expect("synthetic scenes carry GT");
-    let m = gt_info.transform;
-    let gt: Vec<[f64; 3]> = read_ply_points(&scene_dir.join(gt_info.points.as_ref().unwrap()))
+    let scene = Scene::read(city.scene).unwrap();
+    let gt = scene
+        .load_gt_points()
         .unwrap()
-        .into_iter()
-        .map(|p| {
-            let r = |i: usize| m[i][0] * p[0] + m[i][1] * p[1] + m[i][2] * p[2] + m[i][3];
-            [r(0), r(1), r(2)]
-        })
-        .collect();
-    let index = PointIndex::new(&gt).unwrap();
+        .expect("synthetic scenes carry GT");
+    let index = PointIndex::new(&gt.points).unwrap();
     let verts: Vec<[f64; 3]> = (0..mesh.positions.len() as u32)
         .map(|i| mesh.vertex(i).to_array())
         .collect();
@@ -131,9 +80,9 @@ fn fused_mesh_lies_on_the_synthetic_city() {
 fn bad_parameters_are_refused_with_a_hint() {
     let dir = tempfile::tempdir().unwrap();
     let missing = dir.path().join("nothing");
-    let o = run(
+    let o = run_stage(
         "urbangs-mesh",
-        &[
+        [
             "--model",
             s(&missing),
             "--scene",
@@ -146,9 +95,9 @@ fn bad_parameters_are_refused_with_a_hint() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("nothing"), "error should name the path: {err}");
 
-    let o = run(
+    let o = run_stage(
         "urbangs-mesh",
-        &[
+        [
             "--model",
             s(&missing),
             "--scene",

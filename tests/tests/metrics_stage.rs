@@ -9,17 +9,13 @@ use std::process::Command;
 
 use serde_json::Value;
 
-fn run(bin: &str, args: &[&str]) {
-    let out = Command::new(urbangs_tests::stage_bin(bin))
-        .args(args)
-        .env_remove("URBANGS_LPIPS_WEIGHTS")
-        .output()
-        .unwrap_or_else(|e| panic!("running {bin}: {e}"));
-    assert!(
-        out.status.success(),
-        "{bin} {args:?} failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
+/// Runs the metrics stage without `$URBANGS_LPIPS_WEIGHTS`, so that the
+/// built-in weights are the default.
+fn metrics(args: &[&str]) {
+    urbangs_tests::run_ok(
+        Command::new(urbangs_tests::stage_bin("urbangs-metrics"))
+            .args(args)
+            .env_remove("URBANGS_LPIPS_WEIGHTS"),
     );
 }
 
@@ -34,50 +30,20 @@ fn read(dir: &Path) -> Value {
 
 #[test]
 fn metrics_of_a_short_training_on_the_tiny_city() {
+    let city = urbangs_tests::tiny_trained_city();
     let tmp = tempfile::tempdir().unwrap();
     let t = |n: &str| -> PathBuf { tmp.path().join(n) };
-    run(
-        "urbangs-synth",
-        &["--preset", "tiny", "--seed", "0", "--out", s(&t("ds"))],
-    );
-    run(
-        "urbangs-colmap-import",
-        &[
-            "--kind",
-            "mill19",
-            "--dataset",
-            s(&t("ds")),
-            "--out",
-            s(&t("scene")),
-        ],
-    );
-    run(
-        "urbangs-train",
-        &[
-            "--mode",
-            "coarse",
-            "--iterations",
-            "100",
-            "--scene",
-            s(&t("scene")),
-            "--out",
-            s(&t("model")),
-        ],
-    );
     let weights = urbangs_tests::shared_data().join("lpips/alexnet_lpips_v0.1.safetensors");
-    run(
-        "urbangs-metrics",
-        &[
-            "--model",
-            s(&t("model")),
-            "--scene",
-            s(&t("scene")),
-            "--lpips-weights",
-            s(&weights),
-            "--out",
-            s(&t("m1")),
-        ],
-    );
+    metrics(&[
+        "--model",
+        s(&city.model),
+        "--scene",
+        s(city.scene),
+        "--lpips-weights",
+        s(&weights),
+        "--out",
+        s(&t("m1")),
+    ]);
     let m = read(&t("m1"));
     for key in [
         "psnr",
@@ -104,7 +70,7 @@ fn metrics_of_a_short_training_on_the_tiny_city() {
     assert!(lpips > 0.0 && lpips < 1.0, "LPIPS {lpips}");
     assert!((lpips - mean("lpips")).abs() < 1e-9);
     assert!(m["num_gaussians"].as_u64().unwrap() > 0);
-    let size = std::fs::metadata(t("model").join("gaussians.safetensors"))
+    let size = std::fs::metadata(city.model.join("gaussians.safetensors"))
         .unwrap()
         .len();
     assert_eq!(m["model_bytes"].as_u64(), Some(size));
@@ -114,7 +80,7 @@ fn metrics_of_a_short_training_on_the_tiny_city() {
     assert!(notes.contains("no mesh"), "{notes}");
     assert!(t("m1").join("metrics.md").is_file());
     // renders/<stem>.png is the render and the ground truth side by side.
-    let scene = urbangs_artifacts::scene::Scene::read(&t("scene")).unwrap();
+    let scene = urbangs_artifacts::scene::Scene::read(city.scene).unwrap();
     let v = scene
         .views()
         .iter()
@@ -137,21 +103,21 @@ fn metrics_of_a_short_training_on_the_tiny_city() {
     // Without a weights file (and without the environment variable) the
     // built-in weights give exactly the fixture's LPIPS; turned off, LPIPS
     // is absent, not 0, and the other scores are unchanged.
-    let (model, scene) = (t("model"), t("scene"));
+    let (model, scene) = (&city.model, city.scene);
     let no_weights = |out: &str, extra: &[&str]| {
         let dir = t(out);
         let mut args = vec![
             "--model",
-            s(&model),
+            s(model),
             "--scene",
-            s(&scene),
+            s(scene),
             "--save-renders",
             "false",
             "--out",
             s(&dir),
         ];
         args.extend_from_slice(extra);
-        run("urbangs-metrics", &args);
+        metrics(&args);
         read(&dir)
     };
     let m2 = no_weights("m2", &[]);

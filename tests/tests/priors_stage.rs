@@ -2,60 +2,17 @@
 //! generate → import → align, then compare the aligned depth of the
 //! artifact with the exact GT depth, and check the bad-input paths.
 
-#[path = "synth_common.rs"]
-mod synth_common;
-
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
-use std::sync::OnceLock;
 
 use urbangs_artifacts::npy;
 use urbangs_artifacts::priors::Priors;
 use urbangs_artifacts::scene::Scene;
-use urbangs_artifacts::scene::dataset::{DatasetKind, LayoutOptions};
-use urbangs_artifacts::scene::import::{ImportOptions, Resolution, import_scene};
 use urbangs_engine::priors::align::median_in_place;
-
-/// The tiny city imported once per test binary: (temp dir, dataset, scene).
-fn scene() -> &'static (tempfile::TempDir, PathBuf, PathBuf) {
-    static S: OnceLock<(tempfile::TempDir, PathBuf, PathBuf)> = OnceLock::new();
-    S.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let ds = dir.path().join("ds");
-        synth_common::generate(&ds, &["--preset", "tiny", "--seed", "0"]);
-        let scene = dir.path().join("scene");
-        let opts = ImportOptions {
-            kind: DatasetKind::Mill19,
-            layout: LayoutOptions::default(),
-            split: None,
-            resolution: Resolution::MaxWidth(1600),
-            masks: None,
-        };
-        import_scene(&ds, &opts, &scene, &|_, _| {}).unwrap();
-        // Hand-written manifest-free scenes are refused by Scene::read, so
-        // publish it the way a stage would.
-        urbangs_artifacts::manifest::ArtifactWriter::new(
-            &scene,
-            urbangs_artifacts::scene::KIND,
-            urbangs_artifacts::scene::SCHEMA_VERSION,
-        )
-        .finish(
-            urbangs_artifacts::manifest::Producer {
-                stage: "import".into(),
-                executable: "test".into(),
-                version: "0".into(),
-            },
-            None,
-            Default::default(),
-            serde_json::Value::Null,
-        )
-        .unwrap();
-        (dir, ds, scene)
-    })
-}
+use urbangs_tests::{assert_ok, tiny_city};
 
 fn align(out: &Path, args: &[&str]) -> Output {
-    let (_, _, scene) = scene();
+    let scene = &tiny_city().scene;
     Command::new(urbangs_tests::stage_bin("urbangs-align-priors"))
         .arg("--scene")
         .arg(scene)
@@ -89,11 +46,11 @@ fn depth_error(priors: &Priors, scene: &Scene) -> (f64, usize) {
 
 #[test]
 fn stage_aligns_the_synthetic_priors_and_reports_every_view() {
-    let (_, ds, scene_dir) = scene();
+    let (ds, scene_dir) = (&tiny_city().dataset, &tiny_city().scene);
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("priors");
     let o = align(&out, &["--dataset", ds.to_str().unwrap()]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_ok("urbangs-align-priors", &o);
     let scene = Scene::read(scene_dir).unwrap();
     let p = Priors::open(&out).unwrap();
     p.manifest.verify(&out).unwrap();
@@ -139,7 +96,7 @@ fn stage_aligns_the_synthetic_priors_and_reports_every_view() {
             "away",
         ],
     );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_ok("urbangs-align-priors", &o);
     assert!(String::from_utf8_lossy(&o.stderr).contains("pointing away"));
     let p2 = Priors::open(&out2).unwrap();
     assert_eq!(p2.alignment.method.as_deref(), Some("median-mad"));
@@ -153,7 +110,7 @@ fn stage_aligns_the_synthetic_priors_and_reports_every_view() {
 
 #[test]
 fn missing_and_bad_prior_files() {
-    let (_, ds, _) = scene();
+    let ds = &tiny_city().dataset;
     let tmp = tempfile::tempdir().unwrap();
     // A copy of the priors with one depth map removed, one with the wrong
     // aspect ratio.
@@ -169,7 +126,7 @@ fn missing_and_bad_prior_files() {
     }
     let out = tmp.path().join("p1");
     let o = align(&out, &["--depth-dir", depth.to_str().unwrap()]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_ok("urbangs-align-priors", &o);
     let p = Priors::open(&out).unwrap();
     assert_eq!(p.alignment.missing_depth.len(), 1);
     assert!(

@@ -4,22 +4,18 @@
 //! the counts, that the never-hit ones go first, the threshold rule, the
 //! report, that the output reads back as a model, and bad params.
 
-#[path = "synth_common.rs"]
-mod synth_common;
-
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
 use urbangs_artifacts::manifest::{ArtifactWriter, Producer};
 use urbangs_artifacts::model::{read_model, write_model};
-use urbangs_artifacts::scene::dataset::{DatasetKind, LayoutOptions};
-use urbangs_artifacts::scene::import::{ImportOptions, Resolution, import_scene};
 use urbangs_artifacts::scene::{Scene, Split};
 use urbangs_engine::camera::Camera;
 use urbangs_engine::gaussians::Gaussians;
 use urbangs_engine::raster::{CpuRasterizer, RenderOptions};
 use urbangs_engine::sagp::visibility::accumulate;
+use urbangs_tests::{assert_ok, tiny_city};
 
 fn stage_bin() -> PathBuf {
     urbangs_tests::stage_bin("urbangs-sagp")
@@ -56,22 +52,7 @@ fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
-        let ds = dir.path().join("ds");
-        synth_common::generate(&ds, &["--preset", "tiny", "--seed", "0"]);
-        let scene_dir = dir.path().join("scene");
-        let opts = ImportOptions {
-            kind: DatasetKind::Mill19,
-            layout: LayoutOptions::default(),
-            split: None,
-            resolution: Resolution::MaxWidth(320),
-            masks: None,
-        };
-        import_scene(&ds, &opts, &scene_dir, &|_, _| {}).unwrap();
-        publish(
-            &scene_dir,
-            urbangs_artifacts::scene::KIND,
-            urbangs_artifacts::scene::SCHEMA_VERSION,
-        );
+        let scene_dir = tiny_city().scene.clone();
         let scene = Scene::read(&scene_dir).unwrap();
         let b = scene.info.bounds.points.expect("tiny has points");
         let mut g = Gaussians::empty(0);
@@ -166,7 +147,7 @@ fn sagp_prunes_the_fraction_and_the_unseen_first() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("pruned");
     let o = run(&out, &["--fraction", "0.25"]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_ok("urbangs-sagp", &o);
     let (g, info) = read_model(&out).unwrap();
     let want = n - (0.25 * n as f64).round() as usize;
     assert_eq!(g.len(), want);
@@ -197,7 +178,7 @@ fn sagp_prunes_the_fraction_and_the_unseen_first() {
     // LightGaussian's significance is zero for the unseen too.
     let out = tmp.path().join("lg");
     let o = run(&out, &["--method", "lightgaussian", "--fraction", "0.1"]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_ok("urbangs-sagp", &o);
     let (g, _) = read_model(&out).unwrap();
     assert_eq!(g.len(), n - (0.1 * n as f64).round() as usize);
     for &i in &f.unseen {
@@ -225,7 +206,7 @@ fn threshold_rule_prunes_exactly_the_faint_ones() {
             "0.1",
         ],
     );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_ok("urbangs-sagp", &o);
     let (g, _) = read_model(&out).unwrap();
     let faint = (0..n)
         .filter(|&i| f.gaussians.opacity_logits[i] < 0.0)

@@ -27,26 +27,14 @@ struct Fixture {
     healthy: Gaussians,
 }
 
-/// The tiny city's scene and a model seeded from its SfM points.
+/// The tiny city's scene, a model seeded from its SfM points, and a folder
+/// for this binary's models and outputs.
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
         let tmp = tempfile::tempdir().unwrap();
         let root = tmp.path().to_path_buf();
-        let synth = root.join("synth");
-        let scene = root.join("scene");
-        run_ok(
-            Command::new(stage_bin("urbangs-synth"))
-                .args(["--preset", "tiny", "--out"])
-                .arg(&synth),
-        );
-        run_ok(
-            Command::new(stage_bin("urbangs-colmap-import"))
-                .arg("--dataset")
-                .arg(&synth)
-                .args(["--kind", "mill19", "--out"])
-                .arg(&scene),
-        );
+        let scene = urbangs_tests::tiny_city().scene.clone();
         let s = Scene::read(&scene).unwrap();
         let colors: Vec<[f32; 3]> = s
             .points
@@ -62,15 +50,6 @@ fn fixture() -> &'static Fixture {
             healthy,
         }
     })
-}
-
-fn run_ok(cmd: &mut Command) {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{cmd:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
 }
 
 /// Writes `g` as a model artifact named `name`.

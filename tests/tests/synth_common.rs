@@ -26,12 +26,7 @@ pub fn run_synth(out: &Path, args: &[&str]) -> Output {
 
 /// Generates a dataset, panicking with the stage's stderr on failure.
 pub fn generate(out: &Path, args: &[&str]) {
-    let o = run_synth(out, args);
-    assert!(
-        o.status.success(),
-        "urbangs-synth {args:?} failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    urbangs_tests::assert_ok(format!("urbangs-synth {args:?}"), &run_synth(out, args));
 }
 
 /// The tiny preset, seed 0, with text models, generated once per test binary.

@@ -15,17 +15,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use urbangs_tests::stage_bin as bin;
-
-fn run(cmd: &mut Command) {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{:?} failed: {}",
-        cmd,
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
+use urbangs_tests::{run_ok, stage_bin as bin};
 
 fn train_cmd(scene: &Path, out: &Path) -> Command {
     let mut c = Command::new(bin("urbangs-train"));
@@ -54,19 +44,10 @@ fn train_cmd(scene: &Path, out: &Path) -> Command {
 #[test]
 fn trains_writes_outputs_and_resumes_bit_identically() {
     let tmp = tempfile::tempdir().unwrap();
-    let synth = tmp.path().join("synth");
-    let scene = tmp.path().join("scene");
-    run(Command::new(bin("urbangs-synth"))
-        .args(["--preset", "tiny", "--out"])
-        .arg(&synth));
-    run(Command::new(bin("urbangs-colmap-import"))
-        .arg("--dataset")
-        .arg(&synth)
-        .args(["--kind", "mill19", "--out"])
-        .arg(&scene));
+    let scene = &urbangs_tests::tiny_city().scene;
 
     let a = tmp.path().join("a");
-    run(&mut train_cmd(&scene, &a));
+    run_ok(&mut train_cmd(scene, &a));
     for f in [
         "gaussians.safetensors",
         "point_cloud.ply",
@@ -114,7 +95,7 @@ fn trains_writes_outputs_and_resumes_bit_identically() {
 
     for abort in [7, 10, 16, 23, 33] {
         let b = tmp.path().join(format!("b{abort}"));
-        let out = train_cmd(&scene, &b)
+        let out = train_cmd(scene, &b)
             .env("URBANGS_TRAIN_ABORT_AT", abort.to_string())
             .output()
             .unwrap();
@@ -125,7 +106,7 @@ fn trains_writes_outputs_and_resumes_bit_identically() {
         // What a kill in the middle of a checkpoint write leaves behind.
         let torn = ckpt.with_extension("tmp");
         std::fs::write(&torn, b"torn").unwrap();
-        let resumed = train_cmd(&scene, &b).output().unwrap();
+        let resumed = train_cmd(scene, &b).output().unwrap();
         assert!(resumed.status.success());
         assert!(!torn.exists(), "the torn checkpoint temporary was left");
         let log = String::from_utf8_lossy(&resumed.stderr);
@@ -142,7 +123,7 @@ fn trains_writes_outputs_and_resumes_bit_identically() {
 
     // `--iterations-per-view` replaces `--iterations`: one per training view.
     let c = tmp.path().join("per-view");
-    let out = train_cmd(&scene, &c)
+    let out = train_cmd(scene, &c)
         .args(["--iterations-per-view", "1"])
         .output()
         .unwrap();

@@ -326,7 +326,7 @@ pub fn psnr_where(a: &image::RgbImage, b: &image::RgbImage, covered: &[bool]) ->
         }
     }
     assert!(n > 0, "no covered pixels");
-    -10.0 * (se / n as f64).max(1e-12).log10()
+    urbangs_engine::metrics::psnr::psnr_from_mse((se / n as f64).max(1e-12))
 }
 
 /// The hook's camera object: world-to-camera `R` (row-major) and `t`.
@@ -341,11 +341,5 @@ pub fn hook_camera(c: &urbangs_engine::camera::Camera) -> Value {
 }
 
 pub fn rgb8(img: &urbangs_engine::image::ImageF32) -> image::RgbImage {
-    let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
-    image::RgbImage::from_raw(
-        img.width as u32,
-        img.height as u32,
-        img.data.iter().map(|&v| q(v)).collect(),
-    )
-    .unwrap()
+    image::RgbImage::from_raw(img.width as u32, img.height as u32, img.to_u8()).unwrap()
 }
