@@ -26,8 +26,6 @@ use anyhow::Context;
 use urbangs_artifacts::scene::{Scene, Split};
 use urbangs_engine::bench::cpu_seconds;
 use urbangs_engine::densify::OpacityPruner;
-use urbangs_engine::metrics::psnr;
-use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
 use urbangs_engine::train::engine::{TrainState, TrainingEngine};
 use urbangs_engine::train::host::HostEngine;
 use urbangs_engine::train::init;
@@ -102,24 +100,6 @@ fn scene(dir: &Path) -> anyhow::Result<Data> {
     })
 }
 
-fn psnr(t: &Trainer, views: &[TrainView]) -> f64 {
-    let state = t.state().unwrap();
-    let opts = RenderOptions {
-        background: t.config.background,
-        ..RenderOptions::default()
-    };
-    let mut sum = 0.0;
-    for v in views {
-        let (out, _) = CpuRasterizer
-            .forward(&state.model, &v.camera, &opts)
-            .unwrap();
-        let mut rgb = out.rgb;
-        rgb.data.iter_mut().for_each(|x| *x = x.clamp(0.0, 1.0));
-        sum += psnr::psnr(&rgb, &v.image).unwrap();
-    }
-    sum / views.len().max(1) as f64
-}
-
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args()
         .skip(1)
@@ -175,7 +155,7 @@ fn main() -> anyhow::Result<()> {
             t.engine.describe(),
             iterations as f64 / wall,
             t.engine.len(),
-            psnr(&t, &data.test),
+            train_support::mean_psnr(&t, &data.test),
             t.transfer_bytes_per_step()
                 .map_or("–".to_string(), |b| format!("{b:.0}"))
         );

@@ -5,32 +5,13 @@
 mod import_support;
 
 use glam::DVec3;
-use import_support::{import, options, shared};
+use import_support::{import, options, reprojection, shared};
 use urbangs_artifacts::scene::dataset::DatasetKind;
 use urbangs_artifacts::scene::import::Resolution;
 use urbangs_artifacts::scene::{Scene, Split};
 
 /// Mean and max pixel distance between each observation and the
 /// projection of its point through the view's pinhole camera.
-fn reprojection(scene: &Scene) -> (f64, f64) {
-    let (mut sum, mut max, mut n) = (0.0, 0.0f64, 0usize);
-    for (v, view) in scene.views().iter().enumerate() {
-        let (pts, xys) = scene.obs.of_view(v);
-        for (&p, xy) in pts.iter().zip(xys) {
-            let x = scene.points.xyz[p as usize];
-            let (uv, _) = view
-                .camera
-                .project(DVec3::new(x[0] as f64, x[1] as f64, x[2] as f64))
-                .expect("in front");
-            let e = ((uv[0] - xy[0] as f64).powi(2) + (uv[1] - xy[1] as f64).powi(2)).sqrt();
-            sum += e;
-            max = max.max(e);
-            n += 1;
-        }
-    }
-    (sum / n as f64, max)
-}
-
 #[test]
 fn lund_door_imports_with_sub_half_pixel_reprojection() {
     let mut opts = options(DatasetKind::Colmap);

@@ -7,7 +7,6 @@ mod import_support;
 
 use std::fs;
 
-use glam::DVec3;
 use import_support::*;
 use urbangs_artifacts::colmap::synthetic::{SyntheticSpec, synthetic_model};
 use urbangs_artifacts::colmap::{CameraModel, Model};
@@ -15,22 +14,6 @@ use urbangs_artifacts::scene::dataset::{DatasetKind, SplitRule};
 use urbangs_artifacts::scene::import::Resolution;
 use urbangs_artifacts::scene::{Scene, Split};
 use urbangs_engine::undistort::{DistortedCamera, Distortion};
-
-fn max_reprojection(scene: &Scene) -> f64 {
-    let mut max = 0.0f64;
-    for (v, view) in scene.views().iter().enumerate() {
-        let (pts, xys) = scene.obs.of_view(v);
-        for (&p, xy) in pts.iter().zip(xys) {
-            let x = scene.points.xyz[p as usize];
-            let (uv, _) = view
-                .camera
-                .project(DVec3::new(x[0] as f64, x[1] as f64, x[2] as f64))
-                .unwrap();
-            max = max.max((uv[0] - xy[0] as f64).hypot(uv[1] - xy[1] as f64));
-        }
-    }
-    max
-}
 
 #[test]
 fn mill19_layout_of_the_synthetic_city_imports_with_zero_loss() {
@@ -84,7 +67,7 @@ fn mill19_layout_of_the_synthetic_city_imports_with_zero_loss() {
             (64, 48)
         );
     }
-    assert!(max_reprojection(&scene) < 1e-3);
+    assert!(reprojection(&scene).1 < 1e-3);
     // Pinhole images are stored unchanged.
     let img = scene.load_image(0).unwrap();
     let src = image::open(root.join("train/images/view_00000.png"))
@@ -187,7 +170,7 @@ fn radial_and_opencv_observations_stay_consistent_after_undistortion() {
             let (_, out) = import(tmp.path(), &opts).unwrap();
             let scene = Scene::read_unchecked(out.path()).unwrap();
             assert_eq!(scene.obs.len(), m.num_observations(), "{model:?}");
-            let e = max_reprojection(&scene);
+            let e = reprojection(&scene).1;
             assert!(e < 1e-3, "{model:?} {res:?}: max reprojection {e} px");
             let k = scene.views()[0].camera.intrinsics;
             let img = scene.load_image(0).unwrap();
@@ -216,7 +199,7 @@ fn resolution_rules_scale_images_and_intrinsics() {
         assert!((k.fx - f * size.0 as f64 / 64.0).abs() < 1e-9);
         let img = scene.load_image(1).unwrap();
         assert_eq!((img.width as u32, img.height as u32), size);
-        assert!(max_reprojection(&scene) < 1e-3);
+        assert!(reprojection(&scene).1 < 1e-3);
     }
 }
 
@@ -332,5 +315,5 @@ fn distorted_camera_with_downscaled_image_files_stays_consistent() {
     assert!(k.width <= 41 && k.width >= 38, "{k:?}");
     let img = scene.load_image(0).unwrap();
     assert_eq!((img.width as u32, img.height as u32), (k.width, k.height));
-    assert!(max_reprojection(&scene) < 1e-3);
+    assert!(reprojection(&scene).1 < 1e-3);
 }

@@ -80,35 +80,23 @@ fn fused_mesh_lies_on_the_synthetic_city() {
 fn bad_parameters_are_refused_with_a_hint() {
     let dir = tempfile::tempdir().unwrap();
     let missing = dir.path().join("nothing");
-    let o = run_stage(
-        "urbangs-mesh",
-        [
+    let out = dir.path().join("m");
+    let mesh = |extra: &[&str]| {
+        let mut args = vec![
             "--model",
             s(&missing),
             "--scene",
             s(&missing),
             "--out",
-            s(&dir.path().join("m")),
-        ],
-    );
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
+            s(&out),
+        ];
+        args.extend_from_slice(extra);
+        let o = run_stage("urbangs-mesh", args);
+        assert!(!o.status.success());
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let err = mesh(&[]);
     assert!(err.contains("nothing"), "error should name the path: {err}");
-
-    let o = run_stage(
-        "urbangs-mesh",
-        [
-            "--model",
-            s(&missing),
-            "--scene",
-            s(&missing),
-            "--out",
-            s(&dir.path().join("m")),
-            "--depth",
-            "mean",
-        ],
-    );
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = mesh(&["--depth", "mean"]);
     assert!(err.contains("intersection or median"), "{err}");
 }

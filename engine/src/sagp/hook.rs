@@ -2,7 +2,7 @@
 //! [`ScorePruner`] implements [`PruneScorer`] over the visibility the
 //! trainer accumulates between pruning steps.
 
-use super::{MethodParams, PruneMethod, PruneRule, ScoreInputs, keep_mask, score};
+use super::{MethodParams, PruneMethod, PruneRule, keep_mask, score_model};
 use crate::densify::{PruneScorer, Visibility};
 use crate::gaussians::Gaussians;
 
@@ -36,24 +36,14 @@ impl PruneScorer for ScorePruner {
     }
 
     fn keep(&mut self, model: &Gaussians, visibility: &Visibility) -> Vec<bool> {
-        let n = model.len();
-        // Counts above 2^24 lose unit precision in f32; ratios do not care.
-        let hits: Vec<f32> = visibility.hits.iter().map(|&h| h as f32).collect();
-        let significance: Vec<f32> = visibility.significance.iter().map(|&s| s as f32).collect();
-        let inputs = ScoreInputs {
-            means: &model.means,
-            log_scales: &model.log_scales,
-            opacity_logits: &model.opacity_logits,
-            hits: &hits,
-        };
-        match score(self.method, &inputs, Some(&significance), &self.params) {
+        match score_model(self.method, model, visibility, &self.params) {
             Ok(s) => {
                 self.last_error = None;
                 keep_mask(&s.scores, &model.means, self.rule)
             }
             Err(e) => {
                 self.last_error = Some(e.to_string());
-                vec![true; n]
+                vec![true; model.len()]
             }
         }
     }

@@ -21,6 +21,9 @@ pub mod visibility;
 
 use serde::{Deserialize, Serialize};
 
+use crate::densify::Visibility;
+use crate::gaussians::Gaussians;
+
 pub use prune::{PruneRule, keep_mask};
 pub use score::{
     Components, GridSummary, LwpWeights, SagpParams, ScoreError, ScoreInputs, components,
@@ -82,6 +85,26 @@ pub enum MethodError {
         "method 'lightgaussian' needs the per-Gaussian sum of α·T from the rasteriser, and none was given"
     )]
     MissingSignificance,
+}
+
+/// [`score`](fn@score) of `model` from the visibility accumulated over the
+/// training views (what the stage and the trainer's hook score).
+pub fn score_model(
+    method: PruneMethod,
+    model: &Gaussians,
+    visibility: &Visibility,
+    params: &MethodParams,
+) -> Result<Scored, MethodError> {
+    // Counts above 2^24 lose unit precision in f32; ratios do not care.
+    let hits: Vec<f32> = visibility.hits.iter().map(|&h| h as f32).collect();
+    let significance: Vec<f32> = visibility.significance.iter().map(|&s| s as f32).collect();
+    let inputs = ScoreInputs {
+        means: &model.means,
+        log_scales: &model.log_scales,
+        opacity_logits: &model.opacity_logits,
+        hits: &hits,
+    };
+    score(method, &inputs, Some(&significance), params)
 }
 
 /// Scores every Gaussian with `method`. `significance` (Σ α·T per Gaussian)

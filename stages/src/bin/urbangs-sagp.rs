@@ -15,9 +15,7 @@ use urbangs_artifacts::model::{KIND, SCHEMA_VERSION, read_model, require_gaussia
 use urbangs_artifacts::scene::{Scene, Split};
 use urbangs_engine::camera::Camera;
 use urbangs_engine::raster::{CpuRasterizer, RenderOptions};
-use urbangs_engine::sagp::{
-    self, MethodParams, PruneMethod, PruneRule, SagpParams, ScoreInputs, keep_mask,
-};
+use urbangs_engine::sagp::{self, MethodParams, PruneMethod, PruneRule, SagpParams, keep_mask};
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
 
 const REPORT_FILE: &str = "sagp_report.json";
@@ -199,16 +197,7 @@ impl Stage for Sagp {
                 e.source
             )
         })?;
-        // Counts above 2^24 lose unit precision in f32; ratios do not care.
-        let hits: Vec<f32> = vis.hits.iter().map(|&h| h as f32).collect();
-        let significance: Vec<f32> = vis.significance.iter().map(|&s| s as f32).collect();
-        let inputs = ScoreInputs {
-            means: &model.means,
-            log_scales: &model.log_scales,
-            opacity_logits: &model.opacity_logits,
-            hits: &hits,
-        };
-        let scored = sagp::score(p.method, &inputs, Some(&significance), &params)
+        let scored = sagp::score_model(p.method, &model, &vis, &params)
             .with_context(|| format!("scoring the model {}", model_dir.display()))?;
         let keep = keep_mask(&scored.scores, &model.means, rule);
         let kept: Vec<usize> = (0..model.len()).filter(|&i| keep[i]).collect();

@@ -4,11 +4,33 @@
 
 use std::path::{Path, PathBuf};
 
+use glam::DVec3;
 use urbangs_artifacts::colmap::synthetic::{SyntheticSpec, synthetic_model};
 use urbangs_artifacts::colmap::{Model, write_binary, write_text};
-use urbangs_artifacts::scene::SceneError;
 use urbangs_artifacts::scene::dataset::{DatasetKind, LayoutOptions};
 use urbangs_artifacts::scene::import::{ImportOptions, ImportSummary, Resolution, import_scene};
+use urbangs_artifacts::scene::{Scene, SceneError};
+
+/// Mean and largest distance (px) between each stored observation and the
+/// projection of its point through the view's stored camera.
+pub fn reprojection(scene: &Scene) -> (f64, f64) {
+    let (mut sum, mut max, mut n) = (0.0, 0.0f64, 0usize);
+    for (v, view) in scene.views().iter().enumerate() {
+        let (pts, xys) = scene.obs.of_view(v);
+        for (&p, xy) in pts.iter().zip(xys) {
+            let x = scene.points.xyz[p as usize];
+            let (uv, _) = view
+                .camera
+                .project(DVec3::new(x[0] as f64, x[1] as f64, x[2] as f64))
+                .expect("observed points lie in front of their camera");
+            let e = (uv[0] - xy[0] as f64).hypot(uv[1] - xy[1] as f64);
+            sum += e;
+            max = max.max(e);
+            n += 1;
+        }
+    }
+    (sum / n as f64, max)
+}
 
 pub fn spec(images: usize) -> SyntheticSpec {
     SyntheticSpec {

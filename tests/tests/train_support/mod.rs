@@ -137,7 +137,8 @@ pub fn add_sky(d: &mut SynthData, layout: &SkyLayout) -> BackgroundSphere {
     sphere.background()
 }
 
-/// Mean PSNR of the trainer's model over `views`.
+/// Mean PSNR of the trainer's model over `views` (the render clamped to
+/// `[0, 1]`, as an image would be).
 pub fn mean_psnr(trainer: &Trainer, views: &[TrainView]) -> f64 {
     let opts = RenderOptions {
         background: trainer.config.background,
@@ -153,7 +154,7 @@ pub fn mean_psnr(trainer: &Trainer, views: &[TrainView]) -> f64 {
         rgb.data.iter_mut().for_each(|x| *x = x.clamp(0.0, 1.0));
         sum += psnr(&rgb, &v.image).unwrap();
     }
-    sum / views.len() as f64
+    sum / views.len().max(1) as f64
 }
 
 /// Median absolute error of the rendered depth against the exact depth over
