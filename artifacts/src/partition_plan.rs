@@ -157,6 +157,16 @@ impl Plan {
         })
     }
 
+    /// Indices of the blocks that are refined, in block order (the order
+    /// of the fan-out and of the refined models).
+    pub fn refined_blocks(&self) -> Vec<usize> {
+        self.blocks
+            .iter()
+            .filter(|b| b.refine)
+            .map(|b| b.index)
+            .collect()
+    }
+
     /// The fan-out list for the manifest: one entry per block to refine.
     pub fn refine_list(&self) -> Vec<serde_json::Value> {
         self.blocks

@@ -80,12 +80,7 @@ fn a_block_without_enough_views_keeps_its_coarse_gaussians() {
         .find(|d| Plan::read(d).is_ok_and(|p| p.min_views == most))
         .expect("the second plan");
     let plan = Plan::read(&plan_dir).unwrap();
-    let refined: Vec<usize> = plan
-        .blocks
-        .iter()
-        .filter(|b| b.refine)
-        .map(|b| b.index)
-        .collect();
+    let refined = plan.refined_blocks();
     let skipped: Vec<usize> = plan
         .blocks
         .iter()

@@ -6,7 +6,7 @@
 
 mod runner_common;
 
-use std::process::Stdio;
+use std::process::{Child, Stdio};
 use std::time::Duration;
 
 use runner_common::{Env, sorted, wait_for_file, wait_gone};
@@ -110,20 +110,28 @@ fn a_workspace_that_is_a_file_is_a_usage_error_not_a_lock() {
 
 const SLOW: &str = "stages:\n  a: {run: teststage, params: {started: '@/started', wait_for: '@/release', sleep_ms: 100}}\n  b: {run: teststage, inputs: {in: a}}\n";
 
-#[test]
-fn kill_9_of_the_runner_mid_stage_then_rerun_completes() {
-    let env = Env::new(SLOW);
-    let mut child = env
+/// Starts the runner on [`SLOW`] and waits until its stage is running:
+/// the runner process and the stage's pid. `output` makes the runner's
+/// stdout and stderr.
+fn start_slow_stage(env: &Env, output: fn() -> Stdio) -> (Child, i32) {
+    let child = env
         .run_command(&[])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stdout(output())
+        .stderr(output())
         .spawn()
         .unwrap();
     wait_for_file(&env.path("started"), Duration::from_secs(30));
-    let stage_pid: i32 = std::fs::read_to_string(env.path("started"))
+    let stage_pid = std::fs::read_to_string(env.path("started"))
         .unwrap()
         .parse()
         .unwrap();
+    (child, stage_pid)
+}
+
+#[test]
+fn kill_9_of_the_runner_mid_stage_then_rerun_completes() {
+    let env = Env::new(SLOW);
+    let (mut child, stage_pid) = start_slow_stage(&env, Stdio::null);
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     assert!(
@@ -166,17 +174,7 @@ fn kill_9_of_the_runner_mid_stage_then_rerun_completes() {
 #[test]
 fn sigterm_stops_the_stage_and_publishes_nothing() {
     let env = Env::new(SLOW);
-    let child = env
-        .run_command(&[])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    wait_for_file(&env.path("started"), Duration::from_secs(30));
-    let stage_pid: i32 = std::fs::read_to_string(env.path("started"))
-        .unwrap()
-        .parse()
-        .unwrap();
+    let (child, stage_pid) = start_slow_stage(&env, Stdio::piped);
     // SAFETY: signalling our own child.
     unsafe {
         libc::kill(child.id() as i32, libc::SIGTERM);
@@ -198,13 +196,7 @@ fn sigterm_stops_the_stage_and_publishes_nothing() {
 #[test]
 fn a_second_run_on_a_locked_workspace_fails_naming_the_holder() {
     let env = Env::new(SLOW);
-    let first = env
-        .run_command(&[])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    wait_for_file(&env.path("started"), Duration::from_secs(30));
+    let (first, _) = start_slow_stage(&env, Stdio::piped);
     assert_eq!(status_of(&env, "a"), "running");
     let second = env.run(&[]);
     assert_eq!(second.code, 3, "{}", second.stderr);

@@ -51,12 +51,7 @@ impl Stage for Merge {
         } else {
             Vec::new()
         };
-        let refined: Vec<usize> = plan
-            .blocks
-            .iter()
-            .filter(|b| b.refine)
-            .map(|b| b.index)
-            .collect();
+        let refined = plan.refined_blocks();
         if block_dirs.len() != refined.len() {
             bail!(
                 "the plan refines {} blocks ({refined:?}) but {} block models were given",
