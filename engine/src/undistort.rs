@@ -125,11 +125,10 @@ pub enum UndistortError {
 }
 
 impl DistortedCamera {
-    /// The same lens at another image size.
-    pub fn rescaled(&self, width: u32, height: u32) -> DistortedCamera {
-        // The pinhole part scales like any camera; the distortion acts on
-        // normalised coordinates and does not change.
-        let k = Intrinsics {
+    /// This camera without its distortion: the same size, focal lengths
+    /// and principal point.
+    pub fn pinhole(&self) -> Intrinsics {
+        Intrinsics {
             width: self.width,
             height: self.height,
             fx: self.fx,
@@ -137,7 +136,13 @@ impl DistortedCamera {
             cx: self.cx,
             cy: self.cy,
         }
-        .rescaled(width, height);
+    }
+
+    /// The same lens at another image size.
+    pub fn rescaled(&self, width: u32, height: u32) -> DistortedCamera {
+        // The pinhole part scales like any camera; the distortion acts on
+        // normalised coordinates and does not change.
+        let k = self.pinhole().rescaled(width, height);
         DistortedCamera {
             width: k.width,
             height: k.height,
@@ -172,25 +177,11 @@ impl DistortedCamera {
     pub fn undistorted_intrinsics(&self) -> Result<Intrinsics, UndistortError> {
         let (w, h) = (self.width as f64, self.height as f64);
         if self.distortion.is_identity() {
-            return Ok(Intrinsics {
-                width: self.width,
-                height: self.height,
-                fx: self.fx,
-                fy: self.fy,
-                cx: self.cx,
-                cy: self.cy,
-            });
+            return Ok(self.pinhole());
         }
         // Border pixel centres, undistorted into the pinhole camera with
         // the same focal length and principal point.
-        let same = Intrinsics {
-            width: self.width,
-            height: self.height,
-            fx: self.fx,
-            fy: self.fy,
-            cx: self.cx,
-            cy: self.cy,
-        };
+        let same = self.pinhole();
         let fail = |x: f64, y: f64| {
             UndistortError::TooStrong(format!(
                 "border pixel ({x:.1}, {y:.1}) of the {}x{} image cannot be undistorted",

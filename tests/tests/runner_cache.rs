@@ -189,11 +189,7 @@ fn gc_keeps_what_the_latest_run_used() {
         .arg(env.ws())
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    urbangs_tests::assert_ok("urbangs gc", &out);
     assert_eq!(env.artifacts("b").len(), 1);
     assert_eq!(env.artifacts("c").len(), 1);
     assert_eq!(env.artifacts("a").len(), 1);

@@ -280,11 +280,7 @@ fn default_pipeline_is_the_whole_urbangs_pipeline() {
             .args(["--format", format])
             .output()
             .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        urbangs_tests::assert_ok(format!("urbangs dag --format {format}"), &out);
         let text = String::from_utf8_lossy(&out.stdout);
         for s in STAGES {
             assert!(

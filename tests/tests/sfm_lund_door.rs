@@ -358,11 +358,7 @@ fn sfm_errors_say_what_to_change() {
         ])
         .output()
         .unwrap();
-    assert!(
-        ok.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ok.stderr)
-    );
+    urbangs_tests::assert_ok("urbangs-sfm --check-params", &ok);
 
     noise_png(&photos.join("n2.png"), 2);
     let (code, err) = hand_run(&photos, &out, &[(PROGRAM_ENV, "/nonexistent/colmap")]);
@@ -428,11 +424,7 @@ fn another_colmap_version_is_another_cache_key() {
             .arg("--json")
             .output()
             .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        urbangs_tests::assert_ok("urbangs status --json", &out);
         let rows: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
         let sfm = rows
             .into_iter()

@@ -148,19 +148,11 @@ fn a_healthy_model_renders_and_scores_as_an_artifact_or_a_ply() {
     let dir = model_artifact("healthy", &fixture().healthy);
     for (name, extra) in STAGES {
         let out = stage(name, &dir, extra);
-        assert!(
-            out.status.success(),
-            "{name}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        urbangs_tests::assert_ok(name, &out);
     }
     // `metrics --model X.ply`: a model file where a directory is expected.
     let out = stage("metrics", &dir.join(model::PLY_FILE), &[]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    urbangs_tests::assert_ok("metrics --model point_cloud.ply", &out);
     // A path that does not exist says what is expected.
     refused(
         &stage("metrics", &fixture().root.join("nope.ply"), &[]),

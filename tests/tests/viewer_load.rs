@@ -36,12 +36,7 @@ fn viewer_load_and_frame_time() {
             if let Some(scene) = std::env::var_os("URBANGS_VIEWER_SCENE") {
                 c.arg("--scene").arg(scene);
             }
-            let out = c.output().unwrap();
-            assert!(
-                out.status.success(),
-                "{}",
-                String::from_utf8_lossy(&out.stderr)
-            );
+            urbangs_tests::run_ok(&mut c);
             dir.join("index.html")
         }
     };
