@@ -9,8 +9,9 @@
 //! * [`sfm`]: structure from motion, photos → a COLMAP dataset, by
 //!   driving the COLMAP program.
 //!
-//! Typed artifacts (scene, model, priors, plan, mesh, metrics) each have a
-//! module of their own that owns its kind name and schema version.
+//! Typed artifacts (scene, model, priors, partition plan, mesh, metrics)
+//! each have a module of their own that owns its kind name and schema
+//! version.
 
 pub mod colmap;
 pub mod lpips_weights;
@@ -19,9 +20,10 @@ pub mod mesh;
 pub mod metrics;
 pub mod model;
 pub mod npy;
-pub mod plan;
+pub mod partition_plan;
 pub mod ply;
 pub mod ply_mesh;
+pub mod png;
 pub mod prior_maps;
 pub mod priors;
 pub mod protocol;
@@ -29,3 +31,4 @@ pub mod report;
 pub mod run_record;
 pub mod scene;
 pub mod sfm;
+pub mod synth_dataset;

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use glam::DVec3;
-use urbangs_artifacts::plan::Plan;
+use urbangs_artifacts::partition_plan::Plan;
 use urbangs_artifacts::ply_mesh::read_ply_mesh;
 use urbangs_artifacts::report::splat_viewer::{
     self, ViewerCamera, ViewerModel, ViewerSection, standalone_html,

@@ -26,7 +26,6 @@ use anyhow::Context;
 use urbangs_artifacts::scene::{Scene, Split};
 use urbangs_engine::bench::cpu_seconds;
 use urbangs_engine::densify::OpacityPruner;
-use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
 use urbangs_engine::train::engine::{TrainState, TrainingEngine};
 use urbangs_engine::train::host::HostEngine;
 use urbangs_engine::train::init;
@@ -101,30 +100,6 @@ fn scene(dir: &Path) -> anyhow::Result<Data> {
     })
 }
 
-fn psnr(t: &Trainer, views: &[TrainView]) -> f64 {
-    let state = t.state().unwrap();
-    let opts = RenderOptions {
-        background: t.config.background,
-        ..RenderOptions::default()
-    };
-    let mut sum = 0.0;
-    for v in views {
-        let (out, _) = CpuRasterizer
-            .forward(&state.model, &v.camera, &opts)
-            .unwrap();
-        let mse = out
-            .rgb
-            .data
-            .iter()
-            .zip(&v.image.data)
-            .map(|(a, b)| ((a.clamp(0.0, 1.0) - b) as f64).powi(2))
-            .sum::<f64>()
-            / out.rgb.data.len() as f64;
-        sum += -10.0 * mse.log10();
-    }
-    sum / views.len().max(1) as f64
-}
-
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args()
         .skip(1)
@@ -180,7 +155,7 @@ fn main() -> anyhow::Result<()> {
             t.engine.describe(),
             iterations as f64 / wall,
             t.engine.len(),
-            psnr(&t, &data.test),
+            train_support::mean_psnr(&t, &data.test),
             t.transfer_bytes_per_step()
                 .map_or("–".to_string(), |b| format!("{b:.0}"))
         );

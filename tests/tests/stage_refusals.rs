@@ -27,26 +27,14 @@ struct Fixture {
     healthy: Gaussians,
 }
 
-/// The tiny city's scene and a model seeded from its SfM points.
+/// The tiny city's scene, a model seeded from its SfM points, and a folder
+/// for this binary's models and outputs.
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
         let tmp = tempfile::tempdir().unwrap();
         let root = tmp.path().to_path_buf();
-        let synth = root.join("synth");
-        let scene = root.join("scene");
-        run_ok(
-            Command::new(stage_bin("urbangs-synth"))
-                .args(["--preset", "tiny", "--out"])
-                .arg(&synth),
-        );
-        run_ok(
-            Command::new(stage_bin("urbangs-colmap-import"))
-                .arg("--dataset")
-                .arg(&synth)
-                .args(["--kind", "mill19", "--out"])
-                .arg(&scene),
-        );
+        let scene = urbangs_tests::tiny_city().scene.clone();
         let s = Scene::read(&scene).unwrap();
         let colors: Vec<[f32; 3]> = s
             .points
@@ -62,15 +50,6 @@ fn fixture() -> &'static Fixture {
             healthy,
         }
     })
-}
-
-fn run_ok(cmd: &mut Command) {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{cmd:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
 }
 
 /// Writes `g` as a model artifact named `name`.
@@ -169,19 +148,11 @@ fn a_healthy_model_renders_and_scores_as_an_artifact_or_a_ply() {
     let dir = model_artifact("healthy", &fixture().healthy);
     for (name, extra) in STAGES {
         let out = stage(name, &dir, extra);
-        assert!(
-            out.status.success(),
-            "{name}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        urbangs_tests::assert_ok(name, &out);
     }
     // `metrics --model X.ply`: a model file where a directory is expected.
     let out = stage("metrics", &dir.join(model::PLY_FILE), &[]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    urbangs_tests::assert_ok("metrics --model point_cloud.ply", &out);
     // A path that does not exist says what is expected.
     refused(
         &stage("metrics", &fixture().root.join("nope.ply"), &[]),

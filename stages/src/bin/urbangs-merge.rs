@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 use urbangs_artifacts::model::{self, read_model, write_model};
-use urbangs_artifacts::plan::Plan;
+use urbangs_artifacts::partition_plan::Plan;
 use urbangs_engine::gaussians::Gaussians;
 use urbangs_engine::partition::{BlockSource, merge_blocks};
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
@@ -51,12 +51,7 @@ impl Stage for Merge {
         } else {
             Vec::new()
         };
-        let refined: Vec<usize> = plan
-            .blocks
-            .iter()
-            .filter(|b| b.refine)
-            .map(|b| b.index)
-            .collect();
+        let refined = plan.refined_blocks();
         if block_dirs.len() != refined.len() {
             bail!(
                 "the plan refines {} blocks ({refined:?}) but {} block models were given",

@@ -12,7 +12,7 @@ use anyhow::Context;
 use clap::Parser;
 use urbangs_artifacts::manifest::Manifest;
 use urbangs_artifacts::model::load_any;
-use urbangs_artifacts::plan::Plan;
+use urbangs_artifacts::partition_plan::Plan;
 use urbangs_artifacts::scene::Scene;
 use urbangs_stages::images::parse_rgb;
 use urbangs_stages::view::{
