@@ -13,6 +13,7 @@
 //! each have a module of their own that owns its kind name and schema
 //! version.
 
+pub mod atomic_file;
 pub mod colmap;
 pub mod lpips_weights;
 pub mod manifest;
@@ -32,3 +33,4 @@ pub mod run_record;
 pub mod scene;
 pub mod sfm;
 pub mod synth_dataset;
+pub mod train_views;

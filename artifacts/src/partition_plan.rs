@@ -11,6 +11,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use urbangs_engine::gaussians::Gaussians;
 use urbangs_engine::partition::{BlockMembers, Layout, ViewReason};
 
 use crate::manifest::{Manifest, ManifestError};
@@ -62,6 +63,15 @@ pub struct PlannedBlock {
     /// False when the block had fewer views than `min_views`: it is not
     /// refined and the merge keeps its coarse Gaussians.
     pub refine: bool,
+}
+
+/// A refine run's share of the model ([`Plan::block_training`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct BlockTraining {
+    /// Names of the block's training views.
+    pub views: Vec<String>,
+    /// Per Gaussian of the starting model: not trained in this block.
+    pub frozen: Vec<bool>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -155,6 +165,59 @@ impl Plan {
             owned: read_u32s(&owned_path(dir, j), self.num_gaussians)?,
             shared: read_u32s(&shared_path(dir, j), self.num_gaussians)?,
         })
+    }
+
+    /// What a refine run of block `j` trains, for a model of `model_len`
+    /// Gaussians: the block's views, and which Gaussians stay frozen (all
+    /// but the block's owned and shared ones).
+    pub fn block_training(
+        &self,
+        dir: &Path,
+        j: usize,
+        model_len: usize,
+    ) -> Result<BlockTraining, PlanError> {
+        let plan_file = || dir.join(PLAN_FILE);
+        let Some(block) = self.blocks.get(j) else {
+            return Err(PlanError::Invalid {
+                path: plan_file(),
+                msg: format!(
+                    "block {j} is not in the plan ({} blocks)",
+                    self.blocks.len()
+                ),
+            });
+        };
+        let members = self.members(dir, j)?;
+        let mut frozen = vec![true; model_len];
+        for i in members.all() {
+            let Some(f) = frozen.get_mut(i as usize) else {
+                return Err(PlanError::Invalid {
+                    path: plan_file(),
+                    msg: format!(
+                        "block {j} names Gaussian {i}, beyond the model's {model_len} (plan and model disagree)"
+                    ),
+                });
+            };
+            *f = false;
+        }
+        Ok(BlockTraining {
+            views: block.views.iter().map(|v| v.name.clone()).collect(),
+            frozen,
+        })
+    }
+
+    /// The Gaussians a refine run of block `j` publishes: trained ones
+    /// (`frozen[i]` false) whose centre lies in the block, so the merge
+    /// gets every region from exactly one block.
+    pub fn owned_after_refine(&self, j: usize, model: &Gaussians, frozen: &[bool]) -> Vec<usize> {
+        (0..model.len())
+            .filter(|&i| {
+                !frozen[i]
+                    && self
+                        .layout
+                        .block_of(glam::Vec3::from_array(model.mean(i)).as_dvec3())
+                        == j
+            })
+            .collect()
     }
 
     /// Indices of the blocks that are refined, in block order (the order

@@ -21,26 +21,19 @@ use crate::raster::{WgpuContext, WgpuRasterizer};
 use crate::resident::{DeviceEngine, VIEW_CACHE_BYTES};
 
 /// What the user asked for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Backend {
     Auto,
     Cpu,
     Wgpu,
 }
 
-impl std::str::FromStr for Backend {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Backend, String> {
-        match s {
-            "auto" => Ok(Backend::Auto),
-            "cpu" => Ok(Backend::Cpu),
-            "wgpu" => Ok(Backend::Wgpu),
-            _ => Err(format!(
-                "unknown engine backend `{s}`; expected auto, cpu or wgpu"
-            )),
-        }
-    }
-}
+urbangs_engine::named_enum!(Backend, "engine backend", {
+    Auto => "auto",
+    Cpu => "cpu",
+    Wgpu => "wgpu",
+});
 
 /// Either engine behind one [`Rasterizer`].
 #[derive(Debug)]

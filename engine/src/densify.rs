@@ -34,29 +34,47 @@ use crate::gaussians::{Gaussians, logit, sigmoid};
 use crate::optim::Adam;
 
 /// Thresholds of adaptive density control (3DGS defaults).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
 pub struct DensifyConfig {
-    /// Mean NDC-space gradient norm that triggers densification.
+    /// Mean screen-space gradient norm that triggers densification
+    #[arg(
+        long = "densify-grad-threshold",
+        id = "densify_grad_threshold",
+        default_value_t = 2e-4
+    )]
+    #[serde(rename = "densify_grad_threshold")]
     pub grad_threshold: f32,
-    /// Clone/split boundary, as a fraction of the scene extent.
+    /// Clone/split boundary, as a fraction of the scene extent
+    #[arg(long, default_value_t = 0.01)]
     pub percent_dense: f32,
-    /// Gaussians with a lower opacity are pruned.
+    /// Gaussians with a lower opacity are pruned
+    #[arg(long, default_value_t = 0.005)]
     pub min_opacity: f32,
-    /// Screen radius in pixels above which a Gaussian is pruned (only after
-    /// the first opacity reset, like 3DGS).
+    /// Screen radius in pixels above which a Gaussian is pruned (after the first opacity reset, as 3DGS)
+    #[arg(long, default_value_t = 20.0)]
     pub max_screen_size: f32,
-    /// World size, as a fraction of the extent, above which a Gaussian is
-    /// pruned (same condition).
+    /// World size, as a fraction of the extent, above which a Gaussian is pruned (same condition)
+    #[arg(long, default_value_t = 0.1)]
     pub big_world_fraction: f32,
-    /// Samples a split Gaussian becomes.
+    /// Samples a split Gaussian becomes
+    #[arg(long, default_value_t = 2)]
     pub split_samples: usize,
-    /// Hard cap on the number of Gaussians (a memory budget).
+    /// Hard cap on the number of Gaussians (memory budget)
+    #[arg(long, default_value_t = 5_000_000)]
     pub max_gaussians: usize,
     /// Gaussians beyond this sphere are background (the sky): they are never
     /// pruned for their size (they are huge in world units by design) and
-    /// never cloned or split.
-    #[serde(default)]
+    /// never cloned or split. Set from the scene at run time, so not a
+    /// parameter; checkpoints record it beside the configuration.
+    #[arg(skip)]
+    #[serde(skip)]
     pub background: Option<BackgroundSphere>,
+}
+
+impl Default for DensifyConfig {
+    fn default() -> DensifyConfig {
+        crate::config::defaults()
+    }
 }
 
 /// The region beyond which Gaussians are background (see
@@ -71,21 +89,6 @@ impl BackgroundSphere {
     pub fn contains_background(&self, mean: [f32; 3]) -> bool {
         let d = Vec3::from_array(mean) - Vec3::from_array(self.centre);
         d.length() > self.radius
-    }
-}
-
-impl Default for DensifyConfig {
-    fn default() -> DensifyConfig {
-        DensifyConfig {
-            grad_threshold: 2e-4,
-            percent_dense: 0.01,
-            min_opacity: 0.005,
-            max_screen_size: 20.0,
-            big_world_fraction: 0.1,
-            split_samples: 2,
-            max_gaussians: 5_000_000,
-            background: None,
-        }
     }
 }
 
@@ -404,10 +407,51 @@ pub fn reset_opacity(
 }
 
 /// Pruning at fixed fractions of training (the paper prunes at 7k, 15k and
-/// 25k of 30k iterations during block refinement).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// 25k of 30k iterations during block refinement). Written as the
+/// comma-separated fractions (`0.2333,0.5,0.8333`; empty: never), in
+/// parameters and JSON alike.
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct PruneSchedule {
     pub fractions: Vec<f64>,
+}
+
+impl std::str::FromStr for PruneSchedule {
+    type Err = String;
+    fn from_str(s: &str) -> Result<PruneSchedule, String> {
+        let fractions = s
+            .split(',')
+            .map(str::trim)
+            .filter(|t| !t.is_empty())
+            .map(|t| match t.parse::<f64>() {
+                Ok(f) if (0.0..=1.0).contains(&f) => Ok(f),
+                _ => Err(format!(
+                    "prune_at: '{t}' is not a fraction of training in [0, 1]"
+                )),
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(PruneSchedule { fractions })
+    }
+}
+
+impl std::fmt::Display for PruneSchedule {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let parts: Vec<String> = self.fractions.iter().map(f64::to_string).collect();
+        f.write_str(&parts.join(","))
+    }
+}
+
+impl Serialize for PruneSchedule {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&self.to_string())
+    }
+}
+
+impl<'de> Deserialize<'de> for PruneSchedule {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<PruneSchedule, D::Error> {
+        String::deserialize(d)?
+            .parse()
+            .map_err(serde::de::Error::custom)
+    }
 }
 
 impl PruneSchedule {

@@ -12,6 +12,7 @@
 
 pub mod bench;
 pub mod camera;
+pub mod config;
 pub mod densify;
 pub mod gaussians;
 pub mod image;

@@ -28,6 +28,7 @@ use urbangs_artifacts::manifest::{ArtifactWriter, MANIFEST_FILE, Manifest, Produ
 use urbangs_artifacts::protocol::{EventSink, FanoutItem, InputRef, StageSpec};
 
 pub mod images;
+pub mod train;
 pub mod view;
 
 /// A named input a stage consumes.
@@ -98,7 +99,8 @@ impl StageContext {
         }
     }
 
-    /// Writes [`TIMINGS_FILE`] and marks it volatile.
+    /// Writes [`TIMINGS_FILE`] and marks it volatile (wall times, rates and
+    /// [`peak_rss_bytes`] differ between runs of the same work).
     pub fn write_timings(&mut self, timings: &Value) -> anyhow::Result<()> {
         let path = self.out_dir().join(TIMINGS_FILE);
         std::fs::write(&path, serde_json::to_string_pretty(timings)?)
@@ -223,6 +225,15 @@ fn command<S: Stage>() -> Command {
     S::Params::augment_args(cmd)
 }
 
+/// Peak resident set size of this process in bytes (Linux `VmHWM`), for
+/// a stage's timings.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
 /// Parameter defaults as JSON, taken from the clap definitions so there is
 /// exactly one place a default is written.
 pub fn default_params<S: Stage>() -> anyhow::Result<Value> {
@@ -235,7 +246,8 @@ pub fn default_params<S: Stage>() -> anyhow::Result<Value> {
 
 /// Overlays `given` on the defaults, refusing unknown keys by name.
 pub fn resolve_params<S: Stage>(given: &Value) -> anyhow::Result<S::Params> {
-    let mut merged = default_params::<S>()?;
+    let defaults = default_params::<S>()?;
+    let mut merged = defaults.clone();
     if let (Value::Object(base), Value::Object(over)) = (&mut merged, given) {
         for (k, v) in over {
             if !base.contains_key(k) {
@@ -252,7 +264,12 @@ pub fn resolve_params<S: Stage>(given: &Value) -> anyhow::Result<S::Params> {
         bail!("parameters of stage {} must be a mapping", S::NAME);
     }
     serde_path_to_error::deserialize(merged).map_err(|e| {
-        let key = e.path().to_string();
+        let mut key = e.path().to_string();
+        if key.is_empty() || key == "." {
+            // Inside a flattened engine configuration the path is lost:
+            // the culprit is the given key that fails on its own.
+            key = culprit::<S>(&defaults, given).unwrap_or(key);
+        }
         let value = given
             .get(&key)
             .map_or_else(String::new, |v| format!(" = {v}"));
@@ -262,6 +279,21 @@ pub fn resolve_params<S: Stage>(given: &Value) -> anyhow::Result<S::Params> {
             e.into_inner()
         )
     })
+}
+
+/// The key of `given` whose value alone makes the defaults fail to
+/// deserialise.
+fn culprit<S: Stage>(defaults: &Value, given: &Value) -> Option<String> {
+    let Value::Object(over) = given else {
+        return None;
+    };
+    over.iter()
+        .find(|(k, v)| {
+            let mut one = defaults.clone();
+            one[k.as_str()] = (*v).clone();
+            serde_json::from_value::<S::Params>(one).is_err()
+        })
+        .map(|(k, _)| k.clone())
 }
 
 /// One parameter as the reference documents it: its key, flag, kind of

@@ -104,7 +104,7 @@ fn trains_writes_outputs_and_resumes_bit_identically() {
         let ckpt = tmp.path().join(format!("b{abort}.work/checkpoint.bin"));
         assert!(ckpt.is_file(), "no checkpoint after aborting at {abort}");
         // What a kill in the middle of a checkpoint write leaves behind.
-        let torn = ckpt.with_extension("tmp");
+        let torn = urbangs_artifacts::atomic_file::temporary_for(&ckpt);
         std::fs::write(&torn, b"torn").unwrap();
         let resumed = train_cmd(scene, &b).output().unwrap();
         assert!(resumed.status.success());

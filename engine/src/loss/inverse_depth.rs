@@ -21,24 +21,38 @@ use rayon::prelude::*;
 
 use super::normal::MapLoss;
 
-/// Constants of the geometry-aware confidence `w_d`.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+/// Constants of the geometry-aware confidence `w_d`. The paper's equation
+/// uses 0.01 in the direction term and 0.1 in the magnitude term, while its
+/// ablation table labels the baseline γ_d = 0.1, τ = 0.01; the defaults
+/// follow the equation.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize, clap::Args)]
 pub struct Confidence {
-    /// Direction sensitivity `γ_d` (paper's equation: 0.01).
+    /// γ_d of w_d's direction term (paper's equation: 0.01; its ablation table says 0.1)
+    #[arg(
+        long = "confidence-gamma",
+        id = "confidence_gamma",
+        default_value_t = 0.01
+    )]
+    #[serde(rename = "confidence_gamma")]
     pub gamma: f32,
-    /// Magnitude sensitivity `τ` (paper's equation: 0.1).
+    /// τ of w_d's magnitude term (paper's equation: 0.1; its ablation table says 0.01)
+    #[arg(long = "confidence-tau", id = "confidence_tau", default_value_t = 0.1)]
+    #[serde(rename = "confidence_tau")]
     pub tau: f32,
-    /// `false` replaces `w_d` by 1 (the "w/o confidence" ablation).
+    /// Geometry-aware confidence w_d on/off (off: w_d = 1, the "w/o confidence" ablation)
+    #[arg(
+        long = "confidence",
+        id = "confidence",
+        default_value_t = true,
+        action = clap::ArgAction::Set
+    )]
+    #[serde(rename = "confidence")]
     pub enabled: bool,
 }
 
 impl Default for Confidence {
     fn default() -> Confidence {
-        Confidence {
-            gamma: 0.01,
-            tau: 0.1,
-            enabled: true,
-        }
+        crate::config::defaults()
     }
 }
 

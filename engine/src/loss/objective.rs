@@ -27,38 +27,51 @@ use crate::camera::Intrinsics;
 use crate::image::ImageF32;
 
 /// Weights and constants of the objective. A weight of 0 disables its term.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+/// The paper gives the weights no values; these defaults are a starting
+/// point, not tuned.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize, clap::Args)]
 pub struct LossConfig {
-    /// `λ` of the photometric loss (3DGS: 0.2).
+    /// λ of (1−λ)·L1 + λ·(1−SSIM)
+    #[arg(long, default_value_t = 0.2)]
     pub lambda_dssim: f32,
-    /// `λ1`, normal prior loss `L_n`.
+    /// λ1: normal prior loss L_n (0 disables)
+    #[arg(long = "w-normal", id = "w_normal", default_value_t = 0.05)]
+    #[serde(rename = "w_normal")]
     pub normal: f32,
-    /// `λ2`, D-Normal loss `L_dn`.
+    /// λ2: D-Normal loss L_dn (0 disables)
+    #[arg(long = "w-dnormal", id = "w_dnormal", default_value_t = 0.05)]
+    #[serde(rename = "w_dnormal")]
     pub dnormal: f32,
-    /// `λ3`, confidence-weighted inverse-depth loss `w_d·L_id`.
+    /// λ3: confidence-weighted inverse-depth loss w_d·L_id (0 disables)
+    #[arg(long = "w-inv-depth", id = "w_inv_depth", default_value_t = 0.5)]
+    #[serde(rename = "w_inv_depth")]
     pub inv_depth: f32,
-    /// `λs`, flattening loss `L_s`.
+    /// λs: flattening loss L_s (0 disables)
+    #[arg(long = "w-flatten", id = "w_flatten", default_value_t = 1.0)]
+    #[serde(rename = "w_flatten")]
     pub flatten: f32,
     /// `γ_d`, `τ` and the on/off switch of `w_d`.
+    #[command(flatten)]
+    #[serde(flatten)]
     pub confidence: Confidence,
-    /// Geometry terms skip pixels whose accumulated opacity is below this.
+    /// Geometry terms skip pixels with less accumulated opacity
+    #[arg(
+        long = "geometry-min-alpha",
+        id = "geometry_min_alpha",
+        default_value_t = 0.5
+    )]
+    #[serde(rename = "geometry_min_alpha")]
     pub min_alpha: f32,
-    /// Border convention of the D-SSIM term.
+    /// Border convention of the D-SSIM term: 3DGS's zero padding, so losses
+    /// compare with published tools (the other conventions are for metrics).
+    #[arg(skip)]
+    #[serde(skip)]
     pub ssim: SsimConvention,
 }
 
 impl Default for LossConfig {
     fn default() -> LossConfig {
-        LossConfig {
-            lambda_dssim: 0.2,
-            normal: 0.05,
-            dnormal: 0.05,
-            inv_depth: 0.5,
-            flatten: 1.0,
-            confidence: Confidence::default(),
-            min_alpha: 0.5,
-            ssim: SsimConvention::ZeroPadSame,
-        }
+        crate::config::defaults()
     }
 }
 

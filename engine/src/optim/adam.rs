@@ -50,21 +50,26 @@ impl Group {
     }
 }
 
-/// Adam's constants (3DGS: β = (0.9, 0.999), ε = 1e-15).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+/// Adam's constants (3DGS's values).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
 pub struct AdamConfig {
+    /// Adam's β1 (first-moment decay)
+    #[arg(long = "adam-beta1", id = "adam_beta1", default_value_t = 0.9)]
+    #[serde(rename = "adam_beta1")]
     pub beta1: f32,
+    /// Adam's β2 (second-moment decay)
+    #[arg(long = "adam-beta2", id = "adam_beta2", default_value_t = 0.999)]
+    #[serde(rename = "adam_beta2")]
     pub beta2: f32,
+    /// Adam's ε
+    #[arg(long = "adam-eps", id = "adam_eps", default_value_t = 1e-15)]
+    #[serde(rename = "adam_eps")]
     pub eps: f32,
 }
 
 impl Default for AdamConfig {
     fn default() -> AdamConfig {
-        AdamConfig {
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-15,
-        }
+        crate::config::defaults()
     }
 }
 

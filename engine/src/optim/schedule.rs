@@ -46,36 +46,41 @@ pub struct LearningRates {
     pub sh_rest: f32,
 }
 
-/// The optimiser's parameters (all exposed as stage params).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+/// The optimiser's parameters (3DGS's values; all exposed as stage params).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
 pub struct OptimConfig {
-    /// Position rate at the first / last iteration, times the scene extent.
+    /// Position learning rate at the first iteration, times the scene extent
+    #[arg(long, default_value_t = 1.6e-4)]
     pub position_lr_init: f64,
+    /// Position learning rate at the last iteration, times the scene extent
+    #[arg(long, default_value_t = 1.6e-6)]
     pub position_lr_final: f64,
+    /// Warm-up of the position rate: it starts at this fraction of the schedule's value
+    #[arg(long, default_value_t = 0.01)]
     pub position_lr_delay_mult: f64,
+    /// Learning rate of the SH DC (base colour) coefficients
+    #[arg(long, default_value_t = 2.5e-3)]
     pub sh_dc_lr: f64,
-    /// SH rest rate = `sh_dc_lr / sh_rest_divisor`.
+    /// SH rest rate = sh_dc_lr / this
+    #[arg(long, default_value_t = 20.0)]
     pub sh_rest_divisor: f64,
+    /// Learning rate of the opacity logits
+    #[arg(long, default_value_t = 0.05)]
     pub opacity_lr: f64,
+    /// Learning rate of the log-scales
+    #[arg(long, default_value_t = 5e-3)]
     pub scaling_lr: f64,
+    /// Learning rate of the quaternions
+    #[arg(long, default_value_t = 1e-3)]
     pub rotation_lr: f64,
-    /// The active SH degree rises by one every this many iterations.
+    /// Active SH degree rises by one every this many iterations
+    #[arg(long, default_value_t = 1000)]
     pub sh_degree_interval: u64,
 }
 
 impl Default for OptimConfig {
     fn default() -> OptimConfig {
-        OptimConfig {
-            position_lr_init: 1.6e-4,
-            position_lr_final: 1.6e-6,
-            position_lr_delay_mult: 0.01,
-            sh_dc_lr: 2.5e-3,
-            sh_rest_divisor: 20.0,
-            opacity_lr: 0.05,
-            scaling_lr: 5e-3,
-            rotation_lr: 1e-3,
-            sh_degree_interval: 1000,
-        }
+        crate::config::defaults()
     }
 }
 

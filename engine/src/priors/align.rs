@@ -48,31 +48,31 @@ crate::named_enum!(AlignMethod, "alignment method", {
 /// Consistency factor of the MAD for Gaussian noise: `σ ≈ 1.4826 · MAD`.
 const MAD_TO_SIGMA: f64 = 1.4826;
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
 pub struct AlignParams {
+    /// Scale/shift estimator: robust-lstsq, or median-mad (CityGaussian / Hierarchical-3DGS, to reproduce them)
+    #[arg(long, value_enum, default_value_t = AlignMethod::RobustLstsq)]
     pub method: AlignMethod,
-    /// A view needs strictly more points than this (Hierarchical-3DGS: 10).
+    /// A view needs more than this many SfM points to be aligned (Hierarchical-3DGS: 10)
+    #[arg(long, default_value_t = 10)]
     pub min_points: usize,
-    /// A view needs `max(y) − min(y)` above this (Hierarchical-3DGS: 1e-3).
+    /// A view needs an SfM (inverse) depth range above this (Hierarchical-3DGS: 1e-3)
+    #[arg(long, default_value_t = 1e-3)]
     pub min_range: f64,
-    /// Huber threshold in units of the robust residual scale σ.
+    /// Huber threshold of robust-lstsq, in units of the robust residual scale σ
+    #[arg(long, default_value_t = 1.345)]
     pub huber_k: f64,
-    /// Points within this many σ of the fit count as inliers (and enter the
-    /// final least-squares step of `robust-lstsq`).
+    /// Points within this many σ of the fit count as inliers (and enter robust-lstsq's final least-squares step)
+    #[arg(long, default_value_t = 3.0)]
     pub inlier_sigmas: f64,
+    /// Iterations of robust-lstsq's reweighting at most
+    #[arg(long, default_value_t = 50)]
     pub max_iters: usize,
 }
 
 impl Default for AlignParams {
     fn default() -> Self {
-        AlignParams {
-            method: AlignMethod::RobustLstsq,
-            min_points: 10,
-            min_range: 1e-3,
-            huber_k: 1.345,
-            inlier_sigmas: 3.0,
-            max_iters: 50,
-        }
+        crate::config::defaults()
     }
 }
 

@@ -2,6 +2,8 @@
 //! [`ScorePruner`] implements [`PruneScorer`] over the visibility the
 //! trainer accumulates between pruning steps.
 
+use serde::{Deserialize, Serialize};
+
 use super::{MethodParams, PruneMethod, PruneRule, keep_mask, score_model};
 use crate::densify::{PruneScorer, Visibility};
 use crate::gaussians::Gaussians;
@@ -17,6 +19,31 @@ pub struct ScorePruner {
     /// every Gaussian rather than pruning on garbage, and the trainer can
     /// report it.
     pub last_error: Option<String>,
+}
+
+/// The trainer's pruning hook as stage parameters (when it runs is the
+/// trainer's `prune_at`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
+pub struct HookOptions {
+    /// Scorer of the pruning hook: sagp, lightgaussian, lwp or opacity
+    #[arg(long, value_enum, default_value_t = PruneMethod::Opacity)]
+    pub prune_method: PruneMethod,
+    /// Fraction of Gaussians each pruning hook removes
+    #[arg(long, default_value_t = 0.1)]
+    pub prune_fraction: f64,
+}
+
+impl Default for HookOptions {
+    fn default() -> HookOptions {
+        crate::config::defaults()
+    }
+}
+
+impl HookOptions {
+    /// The pruner these options describe.
+    pub fn pruner(&self) -> ScorePruner {
+        ScorePruner::new(self.prune_method, PruneRule::Fraction(self.prune_fraction))
+    }
 }
 
 impl ScorePruner {

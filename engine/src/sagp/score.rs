@@ -33,28 +33,52 @@ use super::grid::CellGrid;
 use crate::gaussians::sigmoid;
 
 /// Parameters of the SAGP score (paper defaults).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
 pub struct SagpParams {
-    /// Cell-size factor `λ`.
+    /// SAGP cell-size factor λ of ℓ = λ (V/N)^(1/3)
+    #[arg(long, default_value_t = 1.2)]
     pub lambda: f64,
-    /// Percentile `t` of the cell volumes, in `[0, 1]`.
+    /// SAGP percentile t of the cell volumes, in [0, 1]
+    #[arg(long, default_value_t = 0.9)]
     pub percentile: f64,
-    /// Sub-linear exponent `κ` of the volume weight.
+    /// SAGP sub-linear volume exponent κ
+    #[arg(long, default_value_t = 0.5)]
     pub kappa: f64,
-    /// Cells with fewer Gaussians use their neighbourhood's statistics.
+    /// Cells with fewer Gaussians take their statistics from their 3×3×3 neighbourhood (then the whole model)
+    // Ten: a 90th percentile needs about ten samples to differ from the
+    // maximum.
+    #[arg(long, default_value_t = 10)]
     pub min_cell_count: usize,
 }
 
 impl Default for SagpParams {
     fn default() -> Self {
-        SagpParams {
-            lambda: 1.2,
-            percentile: 0.9,
-            kappa: 0.5,
-            // A 90th percentile needs about ten samples to differ from the
-            // maximum.
-            min_cell_count: 10,
+        crate::config::defaults()
+    }
+}
+
+impl SagpParams {
+    /// The parameters if they are in range (a count below 1 means 1).
+    pub fn checked(&self) -> Result<SagpParams, String> {
+        if !(self.lambda > 0.0 && self.lambda.is_finite()) {
+            return Err(format!(
+                "lambda must be a positive number, got {}",
+                self.lambda
+            ));
         }
+        if !(0.0..=1.0).contains(&self.percentile) {
+            return Err(format!(
+                "percentile must be in [0, 1], got {}",
+                self.percentile
+            ));
+        }
+        if !(self.kappa >= 0.0 && self.kappa.is_finite()) {
+            return Err(format!("kappa must be a number ≥ 0, got {}", self.kappa));
+        }
+        Ok(SagpParams {
+            min_cell_count: self.min_cell_count.max(1),
+            ..self.clone()
+        })
     }
 }
 

@@ -12,6 +12,8 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rand::Rng;
 use rayon::prelude::*;
 
+use serde::{Deserialize, Serialize};
+
 use crate::camera::Camera;
 use crate::gaussians::{Gaussians, SH_C0, logit, sh_coeffs};
 
@@ -29,6 +31,43 @@ fn push_gaussian(g: &mut Gaussians, p: [f32; 3], rgb: [f32; 3], scale: f32) {
     }
     let ls = scale.ln();
     g.push(p, [ls; 3], [1.0, 0.0, 0.0, 0.0], logit(INIT_OPACITY), &sh);
+}
+
+/// How a run's first model is made when no model is given.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
+pub struct InitOptions {
+    /// Highest SH degree of the model
+    #[arg(long, default_value_t = 3)]
+    pub sh_degree: u32,
+    /// Random Gaussians when the scene has no sparse points
+    #[arg(long, default_value_t = 100_000)]
+    pub random_init: usize,
+}
+
+impl Default for InitOptions {
+    fn default() -> InitOptions {
+        crate::config::defaults()
+    }
+}
+
+impl InitOptions {
+    /// One Gaussian per sparse point (`rgb` in 0..=255), or without points
+    /// `random_init` random ones inside the box `[lo, hi]` (the camera
+    /// bounds), drawn from `seed`.
+    pub fn initial_model(
+        &self,
+        points: &[[f32; 3]],
+        rgb: &[[u8; 3]],
+        (lo, hi): ([f32; 3], [f32; 3]),
+        seed: u64,
+    ) -> Gaussians {
+        if points.is_empty() {
+            let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
+            return random_in_box(self.random_init, lo, hi, self.sh_degree, &mut rng);
+        }
+        let colors: Vec<[f32; 3]> = rgb.iter().map(|c| c.map(|v| v as f32 / 255.0)).collect();
+        from_points(points, &colors, self.sh_degree)
+    }
 }
 
 /// Per point, `sqrt(mean squared distance to its 3 nearest other points)`

@@ -12,6 +12,7 @@
 
 pub mod checkpoint;
 pub mod engine;
+pub mod eval;
 pub mod host;
 pub mod init;
 pub mod sky;

@@ -32,6 +32,7 @@
 
 use glam::{DVec3, Quat, Vec3};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use serde::{Deserialize, Serialize};
 
 use super::trainer::TrainView;
 use crate::camera::Camera;
@@ -85,27 +86,95 @@ impl SkySphere {
 }
 
 /// How the sky Gaussians are laid out.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
 pub struct SkyLayout {
-    /// Lattice spacing in pixels of the median training camera.
+    /// Spacing of the sky Gaussians, in pixels of the median training camera
+    #[arg(long = "sky-spacing-px", id = "sky_spacing_px", default_value_t = 4.0)]
+    #[serde(rename = "sky_spacing_px")]
     pub spacing_px: f64,
-    /// Initial opacity (higher than the scene's 0.1: the sky should be
-    /// opaque from the start so the scene is not fitted to a black sky).
+    /// Initial opacity of the sky Gaussians
+    // Higher than the scene's 0.1: the sky should be opaque from the start
+    // so the scene is not fitted to a black sky.
+    #[arg(long = "sky-opacity", id = "sky_opacity", default_value_t = 0.5)]
+    #[serde(rename = "sky_opacity")]
     pub opacity: f32,
-    /// At most this many (the lattice is thinned evenly beyond it).
+    /// At most this many sky Gaussians
+    // The lattice is thinned evenly beyond it.
+    #[arg(
+        long = "sky-max-gaussians",
+        id = "sky_max_gaussians",
+        default_value_t = 100_000
+    )]
+    #[serde(rename = "sky_max_gaussians")]
     pub max_gaussians: usize,
-    /// Directions no training view sees get the colour of the nearest
-    /// kept direction within this angle, in degrees (0: no fill).
+    /// Sky directions no training view sees take the nearest seen sky colour within this angle, in degrees (0: none)
+    #[arg(long = "sky-fill-deg", id = "sky_fill_deg", default_value_t = 0.0)]
+    #[serde(rename = "sky_fill_deg")]
     pub fill_deg: f64,
 }
 
 impl Default for SkyLayout {
     fn default() -> SkyLayout {
-        SkyLayout {
-            spacing_px: 4.0,
-            opacity: 0.5,
-            max_gaussians: 100_000,
-            fill_deg: 0.0,
+        crate::config::defaults()
+    }
+}
+
+/// Whether a run starts with sky Gaussians.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SkyMode {
+    /// When the depth priors mark enough pixels as sky ([`AUTO_SKY_SHARE`]).
+    Auto,
+    On,
+    Off,
+}
+
+crate::named_enum!(SkyMode, "sky mode", {
+    Auto => "auto",
+    On => "on",
+    Off => "off",
+});
+
+/// `auto` adds a sky above this share of sky pixels: a few stray invalid
+/// prior pixels are not a sky.
+pub const AUTO_SKY_SHARE: f64 = 0.005;
+
+/// The sky parameters of a training run.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
+pub struct SkyOptions {
+    /// Sky Gaussians on a sphere beyond the scene (coarse mode): auto (when the depth priors mark sky pixels), on or off
+    #[arg(long = "sky", id = "sky", value_enum, default_value_t = SkyMode::Auto)]
+    #[serde(rename = "sky")]
+    pub mode: SkyMode,
+    /// Sky sphere radius as a multiple of the farthest camera / 95th-percentile sparse point from the mean camera centre
+    #[arg(long, default_value_t = 10.0)]
+    pub sky_radius_factor: f64,
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub layout: SkyLayout,
+}
+
+impl Default for SkyOptions {
+    fn default() -> SkyOptions {
+        crate::config::defaults()
+    }
+}
+
+impl SkyOptions {
+    /// Whether `views` get sky Gaussians, and why (for the log).
+    pub fn wanted(&self, views: &[TrainView]) -> (bool, String) {
+        let share = sky_share(views);
+        let seen = match share {
+            Some(f) => format!("the depth priors call {:.1} % of the pixels sky", 100.0 * f),
+            None => "no depth priors".to_string(),
+        };
+        match self.mode {
+            SkyMode::On => (true, format!("sky=on ({seen})")),
+            SkyMode::Off => (false, format!("sky=off ({seen})")),
+            SkyMode::Auto => (
+                share.is_some_and(|f| f > AUTO_SKY_SHARE),
+                format!("sky=auto: {seen}"),
+            ),
         }
     }
 }

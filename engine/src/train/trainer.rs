@@ -31,8 +31,8 @@ use super::engine::{StepInput, TrainState, TrainingEngine};
 use super::host::HostEngine;
 use crate::camera::Camera;
 use crate::densify::{
-    DensifyConfig, DensifyReport, DensifySchedule, DensifyStats, PruneSchedule, PruneScorer,
-    Visibility,
+    BackgroundSphere, DensifyConfig, DensifyReport, DensifySchedule, DensifyStats, PruneSchedule,
+    PruneScorer, Visibility,
 };
 use crate::gaussians::Gaussians;
 use crate::image::ImageF32;
@@ -56,50 +56,66 @@ pub struct TrainView {
     pub prior_inv_depth: Option<ImageF32>,
 }
 
-/// Parameters of a run (every field is a stage param).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// Parameters of a run. Every field is a stage parameter (the train stage
+/// flattens this struct), except what the stage sets from the scene at run
+/// time (the densifier's background sphere) and the SSIM convention.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
 pub struct TrainConfig {
+    /// Total iterations
+    #[arg(long, default_value_t = 30_000)]
     pub iterations: u64,
+    /// Seed of the view order and of the split samples
+    #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    #[command(flatten)]
+    #[serde(flatten)]
     pub optim: OptimConfig,
+    #[command(flatten)]
+    #[serde(flatten)]
     pub adam: AdamConfig,
+    #[command(flatten)]
+    #[serde(flatten)]
     pub densify: DensifyConfig,
-    /// `false` keeps the initial set of Gaussians (no clone/split/prune/reset).
+    /// Adaptive density control on/off (off keeps the initial Gaussians: no clone, split, prune or reset)
+    #[arg(
+        long = "densify",
+        id = "densify",
+        default_value_t = true,
+        action = clap::ArgAction::Set
+    )]
+    #[serde(rename = "densify")]
     pub densify_enabled: bool,
-    /// Lower bounds of the scaled densification and opacity-reset
-    /// intervals ([`DensifySchedule::scaled`]).
+    /// Floor of the scaled densification interval (3DGS: 100 at 30k)
+    #[arg(long, default_value_t = 100)]
     pub densify_min_interval: u64,
+    /// Floor of the scaled opacity-reset interval (3DGS: 3000 at 30k)
+    #[arg(long, default_value_t = 1000)]
     pub opacity_reset_min_interval: u64,
-    /// Opacities are clamped to this at every reset (3DGS: 0.01).
+    /// Opacities are clamped to this at every reset (3DGS: 0.01)
+    #[arg(long, default_value_t = 0.01)]
     pub opacity_reset_value: f32,
+    #[command(flatten)]
+    #[serde(flatten)]
     pub loss: LossConfig,
-    /// Geometry terms run from this fraction of the iterations on.
+    /// Geometry terms from this fraction of training on
+    #[arg(long, default_value_t = 0.2)]
     pub geometry_from: f64,
-    /// Fractions of training at which the pruning hook runs.
+    /// Pruning hooks at these fractions of training, comma separated (paper: 0.2333,0.5,0.8333)
+    #[arg(long = "prune-at", id = "prune_at", default_value = "")]
+    #[serde(rename = "prune_at")]
     pub prune: PruneSchedule,
+    /// Background colour (r,g,b in [0,1])
+    #[arg(long, value_parser = crate::config::parse_rgb, default_value = "0,0,0")]
+    #[serde(with = "crate::config::rgb_string")]
     pub background: [f32; 3],
-    /// A loss-curve point is recorded every this many iterations.
+    /// A loss-curve point every this many iterations
+    #[arg(long, default_value_t = 10)]
     pub curve_every: u64,
 }
 
 impl Default for TrainConfig {
     fn default() -> TrainConfig {
-        TrainConfig {
-            iterations: 30_000,
-            seed: 0,
-            optim: OptimConfig::default(),
-            adam: AdamConfig::default(),
-            densify: DensifyConfig::default(),
-            densify_enabled: true,
-            densify_min_interval: 100,
-            opacity_reset_min_interval: 1000,
-            opacity_reset_value: 0.01,
-            loss: LossConfig::default(),
-            geometry_from: 0.2,
-            prune: PruneSchedule { fractions: vec![] },
-            background: [0.0; 3],
-            curve_every: 10,
-        }
+        crate::config::defaults()
     }
 }
 
@@ -395,6 +411,7 @@ impl Trainer {
         let state = self.state()?;
         let meta = Meta {
             config: self.config.clone(),
+            background: self.config.densify.background,
             inputs: inputs.to_string(),
             extent: self.extent,
             iteration: self.iteration,
@@ -449,7 +466,9 @@ impl Trainer {
         open: impl FnOnce(TrainState) -> Result<Box<dyn TrainingEngine>, TrainError>,
     ) -> Result<Trainer, TrainError> {
         let (meta, buffers): (Meta, _) = checkpoint::decode(bytes)?;
-        if &meta.config != config {
+        let mut saved = meta.config.clone();
+        saved.densify.background = meta.background;
+        if &saved != config {
             return Err(TrainError::Mismatch("parameters differ".into()));
         }
         if meta.inputs != inputs {
@@ -552,7 +571,7 @@ impl Trainer {
             frozen,
         })?;
         Ok(Trainer {
-            config: meta.config,
+            config: saved,
             extent: meta.extent,
             iteration: meta.iteration,
             sh_degree: meta.sh_degree,
@@ -573,6 +592,9 @@ pub fn cpu_engine(state: TrainState) -> Box<dyn TrainingEngine> {
 #[derive(Serialize, Deserialize)]
 struct Meta {
     config: TrainConfig,
+    /// Not a parameter, so not serialised with the configuration.
+    #[serde(default)]
+    background: Option<BackgroundSphere>,
     inputs: String,
     extent: f64,
     iteration: u64,

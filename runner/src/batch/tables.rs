@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::{Context, anyhow};
+use urbangs_artifacts::atomic_file;
 use urbangs_artifacts::metrics::Metrics;
 
 use super::costs::stage_cost;
@@ -306,18 +307,10 @@ pub fn csv_files(report: &BatchReport) -> anyhow::Result<BTreeMap<&'static str, 
     Ok(files)
 }
 
-/// Writes each file to a temporary name and renames it into place, so a
-/// reader never sees half a table.
+/// Each table is replaced in one step, so a reader never sees half of one.
 fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let tmp = path.with_extension(format!(
-        "{}.tmp-{}",
-        path.extension()
-            .map(|e| e.to_string_lossy())
-            .unwrap_or_default(),
-        std::process::id()
-    ));
-    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+    atomic_file::write_atomic(path, bytes)
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 pub fn write_report(report: &BatchReport, dir: &Path) -> anyhow::Result<()> {

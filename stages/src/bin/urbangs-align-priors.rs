@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use urbangs_artifacts::priors::build::{BuildOptions, build};
 use urbangs_artifacts::priors::{KIND, SCHEMA_VERSION};
 use urbangs_artifacts::scene::Scene;
-use urbangs_engine::priors::align::{AlignMethod, AlignParams};
+use urbangs_engine::priors::align::AlignParams;
 use urbangs_engine::priors::convention::{DepthKind, NormalFrame, NormalOrientation};
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
 
@@ -36,20 +36,13 @@ struct Params {
     /// Whether the normals point towards or away from the camera.
     #[arg(long, default_value_t = NormalOrientation::Towards)]
     normal_orientation: NormalOrientation,
-    /// Scale/shift estimator: robust-lstsq, or median-mad (CityGaussian /
-    /// Hierarchical-3DGS, to reproduce them).
-    #[arg(long, default_value_t = AlignMethod::RobustLstsq)]
-    method: AlignMethod,
     /// Use only SfM points with a reprojection error below this (pixels);
     /// 0 uses all of them.
     #[arg(long, default_value_t = 1.5)]
     max_reprojection_error: f64,
-    /// A view needs more than this many SfM points to be aligned.
-    #[arg(long, default_value_t = 10)]
-    min_points: usize,
-    /// A view needs an SfM (inverse) depth range above this.
-    #[arg(long, default_value_t = 1e-3)]
-    min_range: f64,
+    #[command(flatten)]
+    #[serde(flatten)]
+    align: AlignParams,
     /// Views with a scale below this × the median scale get no depth prior.
     #[arg(long, default_value_t = 0.2)]
     min_scale_ratio: f64,
@@ -130,12 +123,7 @@ impl Stage for AlignPriors {
             depth_kind: p.depth_kind,
             normal_frame: p.normal_frame,
             normal_orientation: p.normal_orientation,
-            align: AlignParams {
-                method: p.method,
-                min_points: p.min_points,
-                min_range: p.min_range,
-                ..AlignParams::default()
-            },
+            align: p.align.clone(),
             max_reprojection_error: p.max_reprojection_error,
             scale_ratio: [p.min_scale_ratio, p.max_scale_ratio],
         };

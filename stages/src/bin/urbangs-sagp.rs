@@ -37,19 +37,9 @@ struct Params {
     /// Score at or below which the threshold rule prunes
     #[arg(long, default_value_t = 0.05)]
     threshold: f32,
-    /// SAGP cell-size factor λ of ℓ = λ (V/N)^(1/3)
-    #[arg(long, default_value_t = 1.2)]
-    lambda: f64,
-    /// SAGP percentile t of the cell volumes, in [0, 1]
-    #[arg(long, default_value_t = 0.9)]
-    percentile: f64,
-    /// SAGP sub-linear volume exponent κ
-    #[arg(long, default_value_t = 0.5)]
-    kappa: f64,
-    /// Cells with fewer Gaussians take their statistics from their 3×3×3
-    /// neighbourhood (then the whole model)
-    #[arg(long, default_value_t = 10)]
-    min_cell_count: usize,
+    #[command(flatten)]
+    #[serde(flatten)]
+    sagp: SagpParams,
 }
 
 impl Params {
@@ -72,22 +62,8 @@ impl Params {
     }
 
     fn method_params(&self) -> anyhow::Result<MethodParams> {
-        if !(self.lambda > 0.0 && self.lambda.is_finite()) {
-            bail!("lambda must be a positive number, got {}", self.lambda);
-        }
-        if !(0.0..=1.0).contains(&self.percentile) {
-            bail!("percentile must be in [0, 1], got {}", self.percentile);
-        }
-        if !(self.kappa >= 0.0 && self.kappa.is_finite()) {
-            bail!("kappa must be a number ≥ 0, got {}", self.kappa);
-        }
         Ok(MethodParams {
-            sagp: SagpParams {
-                lambda: self.lambda,
-                percentile: self.percentile,
-                kappa: self.kappa,
-                min_cell_count: self.min_cell_count.max(1),
-            },
+            sagp: self.sagp.checked().map_err(anyhow::Error::msg)?,
             ..MethodParams::default()
         })
     }
