@@ -28,6 +28,7 @@ use urbangs_artifacts::manifest::{ArtifactWriter, MANIFEST_FILE, Manifest, Produ
 use urbangs_artifacts::protocol::{EventSink, FanoutItem, InputRef, StageSpec};
 
 pub mod images;
+pub mod report;
 pub mod train;
 pub mod view;
 

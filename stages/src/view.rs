@@ -1,19 +1,19 @@
 //! The splat viewer of a model, as the report embeds it and `urbangs view`
 //! writes it: the scene's cameras, each Gaussian's owner block from a
 //! partition plan, and the model itself go into the viewer's assets
-//! ([`urbangs_artifacts::report::splat_viewer`]); a standalone page can be
+//! ([`crate::report::splat_viewer`]); a standalone page can be
 //! written into a fresh folder and served on localhost.
 
 use std::path::{Path, PathBuf};
 
+use crate::report::html::{ASSETS_DIR, mesh_viewer_data};
+use crate::report::splat_viewer::{
+    self, ViewerCamera, ViewerModel, ViewerSection, standalone_html,
+};
 use anyhow::{Context, bail};
 use glam::DVec3;
 use urbangs_artifacts::partition_plan::Plan;
 use urbangs_artifacts::ply_mesh::read_ply_mesh;
-use urbangs_artifacts::report::splat_viewer::{
-    self, ViewerCamera, ViewerModel, ViewerSection, standalone_html,
-};
-use urbangs_artifacts::report::{ASSETS_DIR, mesh_viewer_data};
 use urbangs_artifacts::scene::{Scene, Split};
 use urbangs_engine::gaussians::Gaussians;
 use urbangs_engine::mesh::preview::simplify;

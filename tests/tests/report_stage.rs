@@ -26,7 +26,7 @@ use std::sync::OnceLock;
 
 use runner_common::{Env, jobs};
 use serde_json::Value;
-use urbangs_artifacts::report::referenced_assets;
+use urbangs_stages::report::html::referenced_assets;
 
 fn pipeline() -> String {
     let weights = urbangs_tests::shared_data().join("lpips/alexnet_lpips_v0.1.safetensors");
@@ -670,9 +670,17 @@ fn controls_work(b: &mut browser_common::Browser, scene: &urbangs_artifacts::sce
         );
     };
     key(b, "keyDown");
-    b.eval("new Promise((r) => setTimeout(r, 300))").unwrap();
+    // Held until the eye moves (frames come slower on a loaded machine),
+    // for at most five seconds.
+    let mut flown = zoomed.clone();
+    for _ in 0..50 {
+        b.eval("new Promise((r) => setTimeout(r, 100))").unwrap();
+        flown = b.eval("urbangsViewer.view()").unwrap();
+        if flown["t"] != zoomed["t"] {
+            break;
+        }
+    }
     key(b, "keyUp");
-    let flown = b.eval("urbangsViewer.view()").unwrap();
     assert_eq!(flown["R"], zoomed["R"], "flying keeps the direction");
     assert_ne!(flown["t"], zoomed["t"], "W moved the eye");
 }

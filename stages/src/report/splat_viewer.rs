@@ -34,7 +34,7 @@ use urbangs_engine::camera::Camera;
 use urbangs_engine::gaussians::{Gaussians, sh_coeffs};
 use urbangs_engine::partition::picture::block_colour;
 
-use super::{ASSETS_DIR, base64, escape, group};
+use super::html::{ASSETS_DIR, base64, escape, group};
 
 /// The viewer script (and its sort worker).
 pub const SCRIPT: &str = include_str!("splat_viewer/viewer.js");
@@ -236,6 +236,40 @@ fn camera_json(c: &ViewerCamera) -> CameraJson<'_> {
     }
 }
 
+/// The symmetric range of the higher SH bands' 8-bit codes: the
+/// [`SH_REST_QUANTILE`] of their magnitudes (1 when there are none), so a
+/// few outliers do not flatten every other coefficient to zero.
+fn sh_rest_scale(values: impl Iterator<Item = f32>) -> f32 {
+    let mut mags: Vec<f32> = values.map(f32::abs).filter(|x| x.is_finite()).collect();
+    if mags.is_empty() {
+        return 1.0;
+    }
+    let at = ((mags.len() - 1) as f64 * SH_REST_QUANTILE).round() as usize;
+    let (_, q, _) = mags.select_nth_unstable_by(at, f32::total_cmp);
+    if *q > 0.0 { *q } else { 1.0 }
+}
+
+/// The kept Gaussians' rotations as unit quaternions in signed 16-bit
+/// fixed point, little endian.
+fn unit_quats_i16(g: &Gaussians, keep: &[usize]) -> Vec<u8> {
+    keep.iter()
+        .flat_map(|&i| {
+            let q = &g.quats[4 * i..4 * i + 4];
+            let norm = q.iter().map(|x| x * x).sum::<f32>().sqrt();
+            // A zero quaternion stays zero: the renderer culls it, so does the viewer.
+            let unit = if norm > 0.0 && norm.is_finite() {
+                norm
+            } else {
+                f32::INFINITY
+            };
+            q.iter()
+                .map(move |&x| ((x / unit) * 32767.0).round().clamp(-32767.0, 32767.0) as i16)
+                .collect::<Vec<_>>()
+        })
+        .flat_map(i16::to_le_bytes)
+        .collect()
+}
+
 /// Encodes the viewer's data asset.
 pub fn encode(m: &ViewerModel<'_>) -> Result<ViewerData, String> {
     let g = m.gaussians;
@@ -275,22 +309,7 @@ pub fn encode(m: &ViewerModel<'_>) -> Result<ViewerData, String> {
             .flat_map(|&i| g.sh[3 * k_all * i..3 * k_all * i + 3].iter().copied()),
     );
     let rest = |i: usize| &g.sh[3 * k_all * i + 3..3 * k_all * i + 3 * basis];
-    let sh_rest_range = if basis > 1 {
-        let mut mags: Vec<f32> = keep
-            .iter()
-            .flat_map(|&i| rest(i).iter().map(|x| x.abs()))
-            .filter(|x| x.is_finite())
-            .collect();
-        if mags.is_empty() {
-            1.0
-        } else {
-            let at = ((mags.len() - 1) as f64 * SH_REST_QUANTILE).round() as usize;
-            let (_, q, _) = mags.select_nth_unstable_by(at, f32::total_cmp);
-            if *q > 0.0 { *q } else { 1.0 }
-        }
-    } else {
-        1.0
-    };
+    let sh_rest_range = sh_rest_scale(keep.iter().flat_map(|&i| rest(i).iter().copied()));
 
     let mut buf = Vec::with_capacity(n * per as usize + 32);
     let mut s = Sections {
@@ -317,23 +336,7 @@ pub fn encode(m: &ViewerModel<'_>) -> Result<ViewerData, String> {
                 .collect(),
         ),
     );
-    let quats: Vec<u8> = keep
-        .iter()
-        .flat_map(|&i| {
-            let q = &g.quats[4 * i..4 * i + 4];
-            let norm = q.iter().map(|x| x * x).sum::<f32>().sqrt();
-            // A zero quaternion stays zero: the renderer culls it, so does the viewer.
-            let unit = if norm > 0.0 && norm.is_finite() {
-                norm
-            } else {
-                f32::INFINITY
-            };
-            q.iter()
-                .map(move |&x| ((x / unit) * 32767.0).round().clamp(-32767.0, 32767.0) as i16)
-                .collect::<Vec<_>>()
-        })
-        .flat_map(i16::to_le_bytes)
-        .collect();
+    let quats = unit_quats_i16(g, &keep);
     s.quats = section(&mut buf, &quats);
     s.opacity = section(
         &mut buf,

@@ -5,7 +5,7 @@
 
 use std::fmt::Write as _;
 
-use super::escape;
+use super::html::escape;
 
 /// Colour-blind-safe palette (Paul Tol's "bright").
 const COLOURS: [&str; 7] = [
