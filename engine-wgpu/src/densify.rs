@@ -58,6 +58,37 @@ struct Params {
     slots: [u32; 4],
 }
 
+impl Params {
+    /// The first pass's parameters for `n` Gaussians with `k3` SH values
+    /// each; the later passes fill in the extended and kept sizes.
+    fn new(n: usize, k3: usize, cfg: &DensifyConfig, extent: f32, prune_big: bool) -> Params {
+        let bg = cfg.background;
+        Params {
+            sizes: [n as u32, k3 as u32, 0, 0],
+            plan: [
+                cfg.max_gaussians.saturating_sub(n).min(u32::MAX as usize) as u32,
+                prune_big as u32,
+                bg.is_some() as u32,
+                0,
+            ],
+            thr: [
+                cfg.grad_threshold,
+                cfg.percent_dense * extent,
+                cfg.min_opacity,
+                cfg.max_screen_size,
+            ],
+            big: [
+                cfg.big_world_fraction * extent,
+                bg.map_or(0.0, |b| b.radius),
+                0.0,
+                0.0,
+            ],
+            centre: bg.map_or([0.0; 4], |b| [b.centre[0], b.centre[1], b.centre[2], 0.0]),
+            slots: [0; 4],
+        }
+    }
+}
+
 fn groups(n: usize) -> u32 {
     (n as u32).div_ceil(256)
 }
@@ -97,30 +128,7 @@ pub(crate) fn densify_and_prune(
     let counters = s("densify counters", 16);
     let none = s("unused", 16);
     let no_draws = s("unused", 16);
-    let bg = cfg.background;
-    let mut p = Params {
-        sizes: [n as u32, model.k3 as u32, 0, 0],
-        plan: [
-            cfg.max_gaussians.saturating_sub(n).min(u32::MAX as usize) as u32,
-            prune_big as u32,
-            bg.is_some() as u32,
-            0,
-        ],
-        thr: [
-            cfg.grad_threshold,
-            cfg.percent_dense * extent,
-            cfg.min_opacity,
-            cfg.max_screen_size,
-        ],
-        big: [
-            cfg.big_world_fraction * extent,
-            bg.map_or(0.0, |b| b.radius),
-            0.0,
-            0.0,
-        ],
-        centre: bg.map_or([0.0; 4], |b| [b.centre[0], b.centre[1], b.centre[2], 0.0]),
-        slots: [0; 4],
-    };
+    let mut p = Params::new(n, model.k3, cfg, extent, prune_big);
     let uniform = Uniform::new(dev, std::mem::size_of::<Params>() as u64);
     let bind = |x: [&wgpu::Buffer; 6], o: [&wgpu::Buffer; 4], noise: &wgpu::Buffer| {
         dk.mark.bind(

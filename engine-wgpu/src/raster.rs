@@ -219,6 +219,89 @@ pub(crate) fn bits_for(n: u32) -> u32 {
     32 - n.saturating_sub(1).leading_zeros()
 }
 
+/// The forward's outputs from its read-back: the packed 9-float pixels
+/// (rgb, alpha, depth, normal, median depth), then hits, significance and
+/// radii per Gaussian.
+fn render_outputs(back: &[Vec<u8>], (w, h): (usize, usize), median_depth: bool) -> RenderOutputs {
+    let img = floats(&back[0]);
+    let mut rgb = ImageF32::zeros(w, h, 3);
+    let mut alpha = ImageF32::zeros(w, h, 1);
+    let mut depth = ImageF32::zeros(w, h, 1);
+    let mut normal = ImageF32::zeros(w, h, 3);
+    let mut median = median_depth.then(|| ImageF32::zeros(w, h, 1));
+    for (p, px) in img.chunks_exact(9).enumerate() {
+        rgb.data[3 * p..3 * p + 3].copy_from_slice(&px[0..3]);
+        alpha.data[p] = px[3];
+        depth.data[p] = px[4];
+        normal.data[3 * p..3 * p + 3].copy_from_slice(&px[5..8]);
+        if let Some(m) = median.as_mut() {
+            m.data[p] = px[8];
+        }
+    }
+    RenderOutputs {
+        rgb,
+        alpha,
+        depth,
+        normal,
+        median_depth: median,
+        stats: GaussianStats {
+            hits: words(&back[1]),
+            significance: floats(&back[2]),
+            radii: floats(&back[3]),
+        },
+    }
+}
+
+impl WgpuRasterizer {
+    /// The model's parameters in chunks that each fit one storage binding.
+    fn upload_chunks(&self, gaussians: &Gaussians, coeffs: usize) -> Vec<Chunk> {
+        let dev = &self.dev;
+        let n = gaussians.len();
+        let per_chunk = chunk_len(dev.max_binding(), coeffs).min(self.chunk_cap);
+        let mut chunks = Vec::new();
+        let mut base = 0;
+        while base < n {
+            let len = per_chunk.min(n - base);
+            let data = pack_params(gaussians, base, len);
+            chunks.push(Chunk {
+                base,
+                len,
+                params: storage_init(dev, "params", bytemuck::cast_slice(&data)),
+                uniform: uniform(dev, &[base as u32, len as u32, 0, 0]),
+            });
+            base += len;
+        }
+        chunks
+    }
+
+    /// Projects every chunk into `out`: projected splats, tile rects,
+    /// radii, depth keys, depth order and tiles touched.
+    fn record_projection(
+        &self,
+        enc: &mut wgpu::CommandEncoder,
+        cam: &wgpu::Buffer,
+        chunks: &[Chunk],
+        out: [&wgpu::Buffer; 6],
+    ) {
+        let [proj, rects, radii, keys, order, touched] = out;
+        for ch in chunks {
+            let bufs = [
+                cam,
+                &ch.uniform,
+                &ch.params,
+                proj,
+                rects,
+                radii,
+                keys,
+                order,
+                touched,
+            ];
+            let groups = (ch.len as u32).div_ceil(256);
+            self.k.project.run(&self.dev, enc, &bufs, groups);
+        }
+    }
+}
+
 impl Rasterizer for WgpuRasterizer {
     type Context = WgpuContext;
 
@@ -245,20 +328,7 @@ impl Rasterizer for WgpuRasterizer {
         let tiles = (cu.dims[2], cu.dims[3]);
         let cam = uniform_bytes(dev, bytemuck::bytes_of(&cu));
 
-        let per_chunk = chunk_len(dev.max_binding(), coeffs).min(self.chunk_cap);
-        let mut chunks = Vec::new();
-        let mut base = 0;
-        while base < n {
-            let len = per_chunk.min(n - base);
-            let data = pack_params(gaussians, base, len);
-            chunks.push(Chunk {
-                base,
-                len,
-                params: storage_init(dev, "params", bytemuck::cast_slice(&data)),
-                uniform: uniform(dev, &[base as u32, len as u32, 0, 0]),
-            });
-            base += len;
-        }
+        let chunks = self.upload_chunks(gaussians, coeffs);
         let n4 = 4 * n as u64;
         let proj = self.buffer("projected", 20 * n4)?;
         let rects = self.buffer("rects", 4 * n4)?;
@@ -271,24 +341,8 @@ impl Rasterizer for WgpuRasterizer {
         let offsets = self.buffer("pair offsets", n4 + 4)?;
 
         let mut enc = self.encoder();
-        for ch in &chunks {
-            self.k.project.run(
-                dev,
-                &mut enc,
-                &[
-                    &cam,
-                    &ch.uniform,
-                    &ch.params,
-                    &proj,
-                    &rects,
-                    &radii,
-                    &depth_keys,
-                    &order,
-                    &touched,
-                ],
-                (ch.len as u32).div_ceil(256),
-            );
-        }
+        let projected = [&proj, &rects, &radii, &depth_keys, &order, &touched];
+        self.record_projection(&mut enc, &cam, &chunks, projected);
         self.k.sort(
             dev,
             &mut enc,
@@ -372,35 +426,8 @@ impl Rasterizer for WgpuRasterizer {
             ],
         )
         .map_err(RasterError::Backend)?;
-        let img = floats(&back[0]);
-        let mut rgb = ImageF32::zeros(w, h, 3);
-        let mut alpha = ImageF32::zeros(w, h, 1);
-        let mut depth = ImageF32::zeros(w, h, 1);
-        let mut normal = ImageF32::zeros(w, h, 3);
-        let mut median = options.median_depth.then(|| ImageF32::zeros(w, h, 1));
-        for (p, px) in img.chunks_exact(9).enumerate() {
-            rgb.data[3 * p..3 * p + 3].copy_from_slice(&px[0..3]);
-            alpha.data[p] = px[3];
-            depth.data[p] = px[4];
-            normal.data[3 * p..3 * p + 3].copy_from_slice(&px[5..8]);
-            if let Some(m) = median.as_mut() {
-                m.data[p] = px[8];
-            }
-        }
-        let stats = GaussianStats {
-            hits: words(&back[1]),
-            significance: floats(&back[2]),
-            radii: floats(&back[3]),
-        };
         Ok((
-            RenderOutputs {
-                rgb,
-                alpha,
-                depth,
-                normal,
-                median_depth: median,
-                stats,
-            },
+            render_outputs(&back, (w, h), options.median_depth),
             WgpuContext {
                 n,
                 width: w,

@@ -320,6 +320,25 @@ fn check_fits(dev: &GpuDevice, state: &TrainState) -> Result<(), TrainError> {
     Ok(())
 }
 
+/// The device kernels index pixels with 16-bit image sides.
+fn check_image_size(
+    iteration: u64,
+    view: &urbangs_engine::train::trainer::TrainView,
+) -> Result<(), TrainError> {
+    let k = &view.camera.intrinsics;
+    if k.width == 0 || k.height == 0 || k.width > 65535 || k.height > 65535 {
+        return Err(TrainError::Raster {
+            iteration,
+            view: view.name.clone(),
+            source: RasterError::ImageSize {
+                width: k.width,
+                height: k.height,
+            },
+        });
+    }
+    Ok(())
+}
+
 impl TrainingEngine for DeviceEngine {
     fn describe(&self) -> String {
         self.label.clone()
@@ -345,16 +364,7 @@ impl TrainingEngine for DeviceEngine {
         })?;
         let cam = &view.camera;
         let k = &cam.intrinsics;
-        if k.width == 0 || k.height == 0 || k.width > 65535 || k.height > 65535 {
-            return Err(TrainError::Raster {
-                iteration: it,
-                view: view.name.clone(),
-                source: RasterError::ImageSize {
-                    width: k.width,
-                    height: k.height,
-                },
-            });
-        }
+        check_image_size(it, view)?;
         let n = self.model.n;
         let coeffs = self.model.k3 / 3;
         let sh_degree = input.options.sh_degree.unwrap_or(self.model.sh_degree);
@@ -457,11 +467,13 @@ impl TrainingEngine for DeviceEngine {
                 value: terms.total,
             });
         }
-        if let Some(bad) = first_bad(&flags, model.k3) {
-            if !bad.gradient {
-                // The update ran; the step counts as taken.
-                self.model.adam.step += 1;
-            }
+        let bad = first_bad(&flags, model.k3);
+        // A step whose update ran counts as taken, even when it produced a
+        // non-finite parameter.
+        if bad.as_ref().is_none_or(|b| !b.gradient) {
+            self.model.adam.step += 1;
+        }
+        if let Some(bad) = bad {
             return Err(TrainError::NonFinite {
                 iteration: it,
                 view: view.name.clone(),
@@ -474,7 +486,6 @@ impl TrainingEngine for DeviceEngine {
                 gaussian: bad.gaussian,
             });
         }
-        self.model.adam.step += 1;
         let psnr = input
             .want_psnr
             .then(|| urbangs_engine::metrics::psnr::psnr_from_mse(setup.mse(&sums).max(1e-12)));

@@ -357,72 +357,32 @@ impl Pipeline {
     }
 
     pub fn parse(text: &str, path: &Path, overrides: &[Override]) -> anyhow::Result<Pipeline> {
-        let file: PipelineFile = yaml_serde::from_str(text).map_err(|e| {
-            // yaml_serde's message already carries "at line L column C".
-            anyhow!("{}: {e}", path.display())
-        })?;
-        // JSON has no NaN or infinity: serde would turn `.nan` into null and
-        // the stage would later complain about a null, so say it here.
-        if let Ok(doc) = yaml_serde::from_str::<yaml_serde::Value>(text)
-            && let Some(at) = non_finite(&doc, "")
-        {
-            bail!(
-                "{}: {at} is not a finite number; parameters must be finite",
-                path.display()
-            );
-        }
+        let file = read_file(text, path)?;
         let mut globals = file.params;
         let mut dataset = file.dataset;
         let mut defs = file.stages.0;
-        if defs.is_empty() {
-            bail!("{}: `stages:` is empty", path.display());
-        }
-        for (id, _) in &defs {
-            if id.is_empty() || id.starts_with('$') || id.contains(['.', '/', '[', ']']) {
-                bail!(
-                    "{}: stage id '{id}' must not be empty, start with '$' or contain '.', '/', '[' or ']'",
-                    path.display()
-                );
-            }
-        }
         for o in overrides {
             apply_override(o, &mut defs, &mut globals, &mut dataset)?;
         }
-
-        let index: HashMap<String, usize> = defs
-            .iter()
-            .enumerate()
-            .map(|(i, (id, _))| (id.clone(), i))
-            .collect();
-        let known = || {
-            defs.iter()
+        let r = Resolver {
+            path,
+            index: defs
+                .iter()
+                .enumerate()
+                .map(|(i, (id, _))| (id.clone(), i))
+                .collect(),
+            known: defs
+                .iter()
                 .map(|(k, _)| k.as_str())
                 .collect::<Vec<_>>()
-                .join(", ")
+                .join(", "),
+            conversion: dataset.active_conversion().cloned(),
+            dataset: &dataset,
         };
-        for (kind, c) in &dataset.convert {
-            if !index.contains_key(&c.stage) {
-                bail!(
-                    "{}: dataset.convert.{kind} names stage '{}', which is not defined (stages: {})",
-                    path.display(),
-                    c.stage,
-                    known()
-                );
-            }
-        }
-        if let (None, Some(kind)) = (&dataset.path, &dataset.kind)
-            && let Some(c) = dataset.convert.get(kind)
-        {
-            bail!(
-                "{}: dataset.kind '{kind}' is converted by stage '{}' from dataset.path, which is not set (--set dataset.path=DIR)",
-                path.display(),
-                c.stage
-            );
-        }
-        let conversion = dataset.active_conversion().cloned();
+        r.check_dataset()?;
         let mut scope = globals.clone();
         let mut dataset_scope = serde_json::to_value(&dataset)?;
-        if let Some(c) = &conversion {
+        if let Some(c) = &r.conversion {
             dataset_scope["kind"] = Value::String(c.kind.clone());
         }
         scope.insert("dataset".into(), dataset_scope);
@@ -436,64 +396,14 @@ impl Pipeline {
                 params.insert(k.clone(), v);
             }
             let mut inputs = BTreeMap::new();
-            for (name, r) in &def.inputs {
-                // A converter that is not in force reads nothing and is read
-                // by nobody.
-                let inactive = |stage: &str| {
-                    !dataset.kinds_converted_by(stage).is_empty()
-                        && conversion.as_ref().is_none_or(|c| c.stage != stage)
-                };
-                if inactive(r) || (r == DATASET_REF && inactive(id)) {
-                    continue;
+            for (name, reference) in &def.inputs {
+                if let Some(src) = r.input_source(id, name, reference)? {
+                    inputs.insert(name.clone(), src);
                 }
-                let src = if r == DATASET_REF {
-                    match (&dataset.path, &dataset.from) {
-                        (Some(_), _) if conversion.as_ref().is_some_and(|c| c.stage != *id) => {
-                            let c = conversion.as_ref().expect("checked");
-                            Source::Stage(index[&c.stage])
-                        }
-                        (Some(p), _) => Source::External(absolute(path, p)),
-                        (None, Some(from)) => Source::Stage(*index.get(from).ok_or_else(|| {
-                            anyhow!(
-                                "{}: dataset.from names stage '{from}', which is not defined (stages: {})",
-                                path.display(),
-                                known()
-                            )
-                        })?),
-                        (None, None) => bail!(
-                            "{}: stage '{id}' input '{name}' is $dataset, but the dataset section sets neither `path` nor `from`",
-                            path.display()
-                        ),
-                    }
-                } else {
-                    Source::Stage(*index.get(r).ok_or_else(|| {
-                        anyhow!(
-                            "{}: stage '{id}' input '{name}' refers to stage '{r}', which is not defined (stages: {}; or $dataset)",
-                            path.display(),
-                            known()
-                        )
-                    })?)
-                };
-                inputs.insert(name.clone(), src);
             }
             let foreach = match &def.foreach {
                 None => None,
-                Some(f) => {
-                    let (s, list) = f.split_once('.').ok_or_else(|| {
-                        anyhow!(
-                            "{}: stage '{id}': foreach '{f}' must be STAGE.LIST (e.g. partition.blocks)",
-                            path.display()
-                        )
-                    })?;
-                    let src = *index.get(s).ok_or_else(|| {
-                        anyhow!(
-                            "{}: stage '{id}': foreach refers to stage '{s}', which is not defined (stages: {})",
-                            path.display(),
-                            known()
-                        )
-                    })?;
-                    Some((src, list.to_owned()))
-                }
+                Some(f) => Some(r.foreach(id, f)?),
             };
             stages.push(StageNode {
                 id: id.clone(),
@@ -515,15 +425,7 @@ impl Pipeline {
                 );
             }
         }
-        if let Some(from) = &dataset.from
-            && !index.contains_key(from)
-        {
-            bail!(
-                "{}: dataset.from names stage '{from}', which is not defined (stages: {})",
-                path.display(),
-                known()
-            );
-        }
+        drop(r);
         let order = topo_order(&stages).map_err(|cycle| {
             anyhow!(
                 "{}: the stages form a cycle: {}",
@@ -757,6 +659,130 @@ fn substitute_str(s: &str, scope: &Map<String, Value>) -> Result<Value, String> 
 }
 
 /// Kahn's algorithm over file order; on a cycle, names one.
+/// The pipeline file, with the checks that need the raw YAML (non-finite
+/// numbers) or come before any reference is resolved (stage ids).
+fn read_file(text: &str, path: &Path) -> anyhow::Result<PipelineFile> {
+    let file: PipelineFile = yaml_serde::from_str(text).map_err(|e| {
+        // yaml_serde's message already carries "at line L column C".
+        anyhow!("{}: {e}", path.display())
+    })?;
+    // JSON has no NaN or infinity: serde would turn `.nan` into null and
+    // the stage would later complain about a null, so say it here.
+    if let Ok(doc) = yaml_serde::from_str::<yaml_serde::Value>(text)
+        && let Some(at) = non_finite(&doc, "")
+    {
+        bail!(
+            "{}: {at} is not a finite number; parameters must be finite",
+            path.display()
+        );
+    }
+    if file.stages.0.is_empty() {
+        bail!("{}: `stages:` is empty", path.display());
+    }
+    for (id, _) in &file.stages.0 {
+        if id.is_empty() || id.starts_with('$') || id.contains(['.', '/', '[', ']']) {
+            bail!(
+                "{}: stage id '{id}' must not be empty, start with '$' or contain '.', '/', '[' or ']'",
+                path.display()
+            );
+        }
+    }
+    Ok(file)
+}
+
+/// Resolves the references of a pipeline's stages (inputs, `$dataset`,
+/// `foreach`) to stage indices and external paths.
+struct Resolver<'a> {
+    path: &'a Path,
+    index: HashMap<String, usize>,
+    /// The stage ids, for error messages.
+    known: String,
+    dataset: &'a DatasetSection,
+    /// The conversion stage in force for this dataset kind, if any.
+    conversion: Option<Conversion>,
+}
+
+impl Resolver<'_> {
+    /// Conversions name defined stages, and a converted kind has a path.
+    fn check_dataset(&self) -> anyhow::Result<()> {
+        let (path, known, dataset) = (self.path.display(), &self.known, self.dataset);
+        for (kind, c) in &dataset.convert {
+            if !self.index.contains_key(&c.stage) {
+                bail!(
+                    "{path}: dataset.convert.{kind} names stage '{}', which is not defined (stages: {known})",
+                    c.stage
+                );
+            }
+        }
+        if let (None, Some(kind)) = (&dataset.path, &dataset.kind)
+            && let Some(c) = dataset.convert.get(kind)
+        {
+            bail!(
+                "{path}: dataset.kind '{kind}' is converted by stage '{}' from dataset.path, which is not set (--set dataset.path=DIR)",
+                c.stage
+            );
+        }
+        if let Some(from) = &dataset.from
+            && !self.index.contains_key(from)
+        {
+            bail!(
+                "{path}: dataset.from names stage '{from}', which is not defined (stages: {known})"
+            );
+        }
+        Ok(())
+    }
+
+    /// Whether `stage` converts some dataset kind but not this one: it
+    /// reads nothing and is read by nobody.
+    fn inactive(&self, stage: &str) -> bool {
+        !self.dataset.kinds_converted_by(stage).is_empty()
+            && self.conversion.as_ref().is_none_or(|c| c.stage != stage)
+    }
+
+    /// Where input `name` of stage `id` comes from (`None`: dropped, an
+    /// inactive converter is involved).
+    fn input_source(&self, id: &str, name: &str, r: &str) -> anyhow::Result<Option<Source>> {
+        let (path, known) = (self.path.display(), &self.known);
+        if self.inactive(r) || (r == DATASET_REF && self.inactive(id)) {
+            return Ok(None);
+        }
+        if r != DATASET_REF {
+            let Some(&i) = self.index.get(r) else {
+                bail!(
+                    "{path}: stage '{id}' input '{name}' refers to stage '{r}', which is not defined (stages: {known}; or $dataset)"
+                );
+            };
+            return Ok(Some(Source::Stage(i)));
+        }
+        Ok(Some(match (&self.dataset.path, &self.dataset.from) {
+            (Some(_), _) if self.conversion.as_ref().is_some_and(|c| c.stage != id) => {
+                let c = self.conversion.as_ref().expect("checked");
+                Source::Stage(self.index[&c.stage])
+            }
+            (Some(p), _) => Source::External(absolute(self.path, p)),
+            // `check_dataset` made sure the stage exists.
+            (None, Some(from)) => Source::Stage(self.index[from]),
+            (None, None) => bail!(
+                "{path}: stage '{id}' input '{name}' is $dataset, but the dataset section sets neither `path` nor `from`"
+            ),
+        }))
+    }
+
+    /// The stage and list a `foreach: STAGE.LIST` fans out over.
+    fn foreach(&self, id: &str, f: &str) -> anyhow::Result<(usize, String)> {
+        let (path, known) = (self.path.display(), &self.known);
+        let Some((s, list)) = f.split_once('.') else {
+            bail!("{path}: stage '{id}': foreach '{f}' must be STAGE.LIST (e.g. partition.blocks)");
+        };
+        let Some(&src) = self.index.get(s) else {
+            bail!(
+                "{path}: stage '{id}': foreach refers to stage '{s}', which is not defined (stages: {known})"
+            );
+        };
+        Ok((src, list.to_owned()))
+    }
+}
+
 fn topo_order(stages: &[StageNode]) -> Result<Vec<usize>, Vec<String>> {
     let mut g: DiGraph<usize, ()> = DiGraph::new();
     let nodes: Vec<NodeIndex> = (0..stages.len()).map(|i| g.add_node(i)).collect();
