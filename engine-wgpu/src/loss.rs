@@ -14,7 +14,7 @@
 use urbangs_engine::camera::Intrinsics;
 use urbangs_engine::image::ImageF32;
 use urbangs_engine::loss::objective::{
-    ActiveTerms, LossConfig, LossError, LossInputs, LossOutput, LossTerms,
+    ActiveTerms, LossConfig, LossError, LossInputs, LossOutput, LossTerms, check_shape,
 };
 use urbangs_engine::loss::ssim::{RADIUS, SsimConvention, SsimError, gaussian_taps};
 use urbangs_engine::train::trainer::TrainView;
@@ -323,29 +323,11 @@ impl LossSetup {
     }
 }
 
-fn shape(
-    name: &'static str,
-    img: &ImageF32,
-    w: usize,
-    h: usize,
-    c: usize,
-) -> Result<(), LossError> {
-    let got = (img.width, img.height, img.channels);
-    if got != (w, h, c) {
-        return Err(LossError::Shape {
-            name,
-            got,
-            want: (w, h, c),
-        });
-    }
-    Ok(())
-}
-
 /// The shape checks of the CPU objective on what a view brings.
 pub fn check_view(view: &TrainView) -> Result<(), LossError> {
     let k = &view.camera.intrinsics;
     let (w, h) = (k.width as usize, k.height as usize);
-    shape("target image", &view.image, w, h, 3)?;
+    check_shape("target image", &view.image, w, h, 3)?;
     if let Some(m) = &view.mask
         && m.len() != w * h
     {
@@ -356,10 +338,10 @@ pub fn check_view(view: &TrainView) -> Result<(), LossError> {
         });
     }
     if let Some(n) = &view.prior_normal {
-        shape("normal prior", n, w, h, 3)?;
+        check_shape("normal prior", n, w, h, 3)?;
     }
     if let Some(d) = &view.prior_inv_depth {
-        shape("inverse-depth prior", d, w, h, 1)?;
+        check_shape("inverse-depth prior", d, w, h, 1)?;
     }
     Ok(())
 }
@@ -529,7 +511,7 @@ pub fn evaluate(
         ("rendered depth", inp.depth, 1),
         ("rendered normal", inp.normal, 3),
     ] {
-        shape(name, img, w, h, c)?;
+        check_shape(name, img, w, h, c)?;
     }
     let view = TrainView {
         name: String::new(),

@@ -508,16 +508,7 @@ impl TrainingEngine for DeviceEngine {
             // The device kernels split into two samples, as 3DGS does;
             // other counts take the CPU engine's path through the host.
             let mut s = self.download()?;
-            let report = densify::densify_and_prune(
-                &mut s.model,
-                &mut s.adam,
-                &mut s.stats,
-                Some(&mut s.frozen),
-                cfg,
-                extent,
-                prune_big,
-                rng,
-            );
+            let report = s.densify_and_prune(cfg, extent, prune_big, rng);
             self.reload(&s)?;
             return Ok(report);
         }

@@ -221,7 +221,8 @@ pub enum LossError {
     },
 }
 
-fn check_shape(
+/// `img` is `w × h × c`, else [`LossError::Shape`] naming it.
+pub fn check_shape(
     name: &'static str,
     img: &ImageF32,
     w: usize,

@@ -57,6 +57,27 @@ impl TrainState {
         let idx: Vec<usize> = (0..self.model.len()).filter(|&i| !self.frozen[i]).collect();
         self.model.select(&idx)
     }
+
+    /// One 3DGS densify-and-prune step of this state on the host (frozen
+    /// Gaussians kept as they are).
+    pub fn densify_and_prune(
+        &mut self,
+        cfg: &DensifyConfig,
+        extent: f32,
+        prune_big: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> DensifyReport {
+        crate::densify::densify_and_prune(
+            &mut self.model,
+            &mut self.adam,
+            &mut self.stats,
+            Some(&mut self.frozen),
+            cfg,
+            extent,
+            prune_big,
+            rng,
+        )
+    }
 }
 
 /// Everything one training step needs besides the engine's own state; the

@@ -176,17 +176,7 @@ impl<R: Rasterizer> TrainingEngine for HostEngine<R> {
         prune_big: bool,
         rng: &mut ChaCha8Rng,
     ) -> Result<DensifyReport, TrainError> {
-        let s = &mut self.state;
-        Ok(densify::densify_and_prune(
-            &mut s.model,
-            &mut s.adam,
-            &mut s.stats,
-            Some(&mut s.frozen),
-            cfg,
-            extent,
-            prune_big,
-            rng,
-        ))
+        Ok(self.state.densify_and_prune(cfg, extent, prune_big, rng))
     }
 
     fn reset_opacity(&mut self, max_opacity: f32) -> Result<(), TrainError> {
