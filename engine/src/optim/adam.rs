@@ -100,8 +100,8 @@ impl Moments {
     }
 
     fn retain(&mut self, width: usize, keep: &[bool]) {
-        retain_chunks(&mut self.m, width, keep);
-        retain_chunks(&mut self.v, width, keep);
+        crate::gaussians::retain_chunks(&mut self.m, width, keep);
+        crate::gaussians::retain_chunks(&mut self.v, width, keep);
     }
 
     fn append_zeros(&mut self, len: usize) {
@@ -335,19 +335,6 @@ fn update(
                 }
             }
         });
-}
-
-fn retain_chunks(buf: &mut Vec<f32>, width: usize, keep: &[bool]) {
-    let mut write = 0;
-    for (i, &k) in keep.iter().enumerate() {
-        if k {
-            if write != i {
-                buf.copy_within(i * width..(i + 1) * width, write * width);
-            }
-            write += 1;
-        }
-    }
-    buf.truncate(write * width);
 }
 
 #[cfg(test)]
