@@ -642,7 +642,10 @@ pub fn stage_main<S: Stage>() -> ExitCode {
     if m.get_flag("describe") {
         return match describe::<S>() {
             Ok(v) => {
-                println!("{}", serde_json::to_string_pretty(&v).expect("json"));
+                // A reader that stops early (`| head`) is not an error.
+                use std::io::Write as _;
+                let text = serde_json::to_string_pretty(&v).expect("json");
+                let _ = writeln!(std::io::stdout(), "{text}");
                 ExitCode::SUCCESS
             }
             Err(e) => {
