@@ -263,8 +263,10 @@ fn stage_binary_exits_non_zero_with_the_message() {
         "{err}"
     );
     assert!(!out.exists());
+    // A bad parameter is refused before the dataset is read (exit 2, as
+    // every stage's parameter checks).
     let o = run(&["--kind", "nerf"]);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("unknown dataset kind 'nerf'"));
     let o = run(&["--resolution", "0"]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("resolution must be -1"));

@@ -187,6 +187,22 @@ fn absurd_params_are_refused_with_the_allowed_range() {
             .status
             .success()
     );
+    // The import judges its layout, split and resolution before opening a
+    // dataset, so a dry run refuses them.
+    for (json, why) in [
+        (r#"{"kind": "nonsense"}"#, "unknown dataset kind 'nonsense'"),
+        (r#"{"resolution": -3}"#, "resolution must be -1"),
+        (r#"{"split": "halves"}"#, "halves"),
+    ] {
+        let out = check_params("colmap-import", json);
+        assert_eq!(out.status.code(), Some(2), "{json}");
+        refused(&out, &[why]);
+    }
+    assert!(
+        check_params("colmap-import", r#"{"kind": "gauu", "resolution": 2}"#)
+            .status
+            .success()
+    );
     // A type error names the parameter.
     refused(
         &check_params("train", r#"{"iterations": -5}"#),

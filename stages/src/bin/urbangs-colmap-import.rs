@@ -79,6 +79,15 @@ impl Stage for ColmapImport {
     const OUTPUT_SCHEMA: u32 = SCHEMA_VERSION;
     type Params = ImportParams;
 
+    fn validate(p: &ImportParams) -> anyhow::Result<()> {
+        // What can be refused before a dataset is opened: a dry run or the
+        // pipeline's check of every stage says it before anything runs.
+        DatasetKind::parse(&p.kind)?;
+        split_rule(p)?;
+        Resolution::from_params(p.resolution, p.width)?;
+        Ok(())
+    }
+
     fn run(ctx: &mut StageContext, p: &ImportParams) -> anyhow::Result<()> {
         let root: PathBuf = if ctx.has_input("dataset") {
             ctx.input("dataset")?.to_owned()
