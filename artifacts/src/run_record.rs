@@ -127,10 +127,8 @@ impl RunRecord {
         };
         std::fs::create_dir_all(runs_dir).map_err(|e| named(runs_dir, e))?;
         let path = RunRecord::path(runs_dir, &self.run_id);
-        let tmp = path.with_extension("json.tmp");
         let text = serde_json::to_string_pretty(self).expect("a run record serialises");
-        std::fs::write(&tmp, text).map_err(|e| named(&tmp, e))?;
-        std::fs::rename(&tmp, &path).map_err(|e| named(&path, e))?;
+        crate::atomic_file::write_atomic(&path, text.as_bytes()).map_err(|e| named(&path, e))?;
         Ok(path)
     }
 

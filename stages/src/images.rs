@@ -66,17 +66,6 @@ fn evenly_spaced(v: &[usize], n: usize) -> Vec<usize> {
         .collect()
 }
 
-/// A colour written `r,g,b` with components in `[0, 1]` (a background).
-pub fn parse_rgb(s: &str) -> anyhow::Result<[f32; 3]> {
-    let v: Vec<f32> = s
-        .split(',')
-        .map(|x| x.trim().parse::<f32>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| anyhow!("background '{s}' is not r,g,b"))?;
-    v.try_into()
-        .map_err(|_| anyhow!("background '{s}' needs three values r,g,b"))
-}
-
 #[cfg(test)]
 mod tests {
     use super::evenly_spaced;

@@ -507,7 +507,7 @@ fn the_splat_viewer_shows_what_the_renderer_renders() {
     let k = &mut odd.intrinsics;
     (k.cx, k.cy, k.fy) = (0.42 * k.width as f64, 0.6 * k.height as f64, 1.1 * k.fy);
     let opts = RenderOptions {
-        background: urbangs_stages::images::parse_rgb(&background).unwrap(),
+        background: urbangs_engine::config::parse_rgb(&background).unwrap(),
         ..Default::default()
     };
     let (o, _) = CpuRasterizer.forward(&gaussians, &odd, &opts).unwrap();
@@ -550,7 +550,7 @@ fn the_splat_viewer_shows_what_the_renderer_renders() {
     let cpu_mesh = image::open(run.report.join("assets/mesh/from_view.png"))
         .unwrap()
         .into_rgb8();
-    let bg = urbangs_stages::images::parse_rgb(&background)
+    let bg = urbangs_engine::config::parse_rgb(&background)
         .unwrap()
         .map(|c| (c * 255.0).round() as u8);
     let drawn: Vec<bool> = mesh.pixels().map(|p| p.0 != bg).collect();

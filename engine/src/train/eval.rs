@@ -4,8 +4,8 @@
 
 use super::trainer::TrainView;
 use crate::gaussians::Gaussians;
-use crate::loss::ssim::{SsimConvention, ssim};
-use crate::metrics::psnr::{mse, psnr_from_mse};
+use crate::metrics::image::view_scores;
+use crate::metrics::psnr::psnr_from_mse;
 use crate::raster::{RasterError, Rasterizer, RenderOptions};
 
 #[derive(Debug, thiserror::Error)]
@@ -41,14 +41,12 @@ pub fn mean_psnr_ssim<R: Rasterizer + ?Sized>(
     for v in views {
         let (mut out, _) = raster.forward(model, &v.camera, &opts)?;
         out.rgb.data.iter_mut().for_each(|x| *x = x.clamp(0.0, 1.0));
-        let score = |msg: String| EvalError::Score {
+        let scores = view_scores(&out.rgb, &v.image, None).map_err(|msg| EvalError::Score {
             view: v.name.clone(),
             msg,
-        };
-        let err = mse(&out.rgb, &v.image).map_err(|e| score(e.to_string()))?;
-        psnr += psnr_from_mse(err.max(MIN_MSE));
-        s += ssim(&out.rgb, &v.image, SsimConvention::ZeroPadSame)
-            .map_err(|e| score(e.to_string()))?;
+        })?;
+        psnr += scores.psnr.min(psnr_from_mse(MIN_MSE));
+        s += scores.ssim;
     }
     let n = views.len() as f64;
     Ok((psnr / n, s / n))

@@ -22,6 +22,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use urbangs_artifacts::atomic_file::write_atomic;
+
 use super::{Executor, Exit, Finished, Launch};
 
 /// How often `squeue` is asked (`URBANGS_SLURM_POLL_MS`, default 2000).
@@ -48,10 +50,7 @@ pub fn task_main(args: &[String]) -> std::process::ExitCode {
     };
     let (exit, rss) = super::wait4(child.id() as i32);
     if let Some(kib) = rss {
-        let tmp = format!("{rss_path}.tmp");
-        if std::fs::write(&tmp, format!("{kib}\n")).is_ok() {
-            let _ = std::fs::rename(&tmp, rss_path);
-        }
+        let _ = write_atomic(Path::new(rss_path), format!("{kib}\n").as_bytes());
     }
     let code = match exit {
         Exit::Code(c) => c,

@@ -36,7 +36,7 @@ use urbangs_engine::metrics::image::render_and_score;
 use urbangs_engine::metrics::lpips::AlexLpips;
 use urbangs_engine::partition::seams::SeamCheck;
 use urbangs_engine::raster::RenderOptions;
-use urbangs_stages::images::{parse_rgb, save_png};
+use urbangs_stages::images::save_png;
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
 
 const RENDERS_DIR: &str = "renders";
@@ -65,8 +65,9 @@ struct MetricsParams {
     #[arg(long, default_value_t = 10.0)]
     icp_max_correspondence: f64,
     /// Background colour the model is rendered over, r,g,b in [0, 1] (as in training)
-    #[arg(long, default_value = "0,0,0")]
-    background: String,
+    #[arg(long, value_parser = urbangs_engine::config::parse_rgb, default_value = "0,0,0")]
+    #[serde(with = "urbangs_engine::config::rgb_string")]
+    background: [f32; 3],
     /// Write renders/<stem>.png (render | ground truth) for every test view
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     save_renders: bool,
@@ -113,7 +114,7 @@ impl Stage for MetricsStage {
     type Params = MetricsParams;
 
     fn run(ctx: &mut StageContext, p: &MetricsParams) -> anyhow::Result<()> {
-        let background = parse_rgb(&p.background)?;
+        let background = p.background;
         let crop = p
             .crop
             .as_deref()

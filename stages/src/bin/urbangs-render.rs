@@ -19,7 +19,7 @@ use urbangs_artifacts::protocol::Event;
 use urbangs_artifacts::scene::Scene;
 use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
 use urbangs_engine::viz::{depth_preview, normal_preview};
-use urbangs_stages::images::{parse_rgb, save_png, select_views};
+use urbangs_stages::images::{save_png, select_views};
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
 
 #[derive(clap::Args, Serialize, Deserialize, Clone, Debug)]
@@ -31,8 +31,9 @@ struct RenderParams {
     #[arg(long, default_value = "rgb,depth,normal,alpha")]
     outputs: String,
     /// Background colour as r,g,b in [0, 1]
-    #[arg(long, default_value = "0,0,0")]
-    background: String,
+    #[arg(long, value_parser = urbangs_engine::config::parse_rgb, default_value = "0,0,0")]
+    #[serde(with = "urbangs_engine::config::rgb_string")]
+    background: [f32; 3],
 }
 
 struct RenderStage;
@@ -67,7 +68,7 @@ impl Stage for RenderStage {
                 OUTPUTS.join(", ")
             );
         }
-        let background = parse_rgb(&params.background)?;
+        let background = params.background;
         let model_path = ctx.input("model")?.to_path_buf();
         let scene_path = ctx.input("scene")?.to_path_buf();
         let gaussians = load_renderable(&model_path)

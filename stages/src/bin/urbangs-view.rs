@@ -14,7 +14,6 @@ use urbangs_artifacts::manifest::Manifest;
 use urbangs_artifacts::model::load_any;
 use urbangs_artifacts::partition_plan::Plan;
 use urbangs_artifacts::scene::Scene;
-use urbangs_stages::images::parse_rgb;
 use urbangs_stages::view::{
     self, DEFAULT_MAX_MB, DEFAULT_SH_DEGREE, ViewerOptions, page_dir, write_mesh_data, write_page,
     write_viewer,
@@ -50,8 +49,8 @@ struct Args {
     #[arg(long, default_value_t = DEFAULT_SH_DEGREE)]
     sh_degree: u32,
     /// Background colour r,g,b in [0, 1] (as `urbangs render --background`)
-    #[arg(long, default_value = "0,0,0")]
-    background: String,
+    #[arg(long, value_parser = urbangs_engine::config::parse_rgb, default_value = "0,0,0")]
+    background: [f32; 3],
 }
 
 fn run(a: &Args) -> anyhow::Result<()> {
@@ -72,7 +71,7 @@ fn run(a: &Args) -> anyhow::Result<()> {
     let opts = ViewerOptions {
         max_mb: a.max_mb,
         sh_degree: a.sh_degree,
-        background: parse_rgb(&a.background).context("--background")?,
+        background: a.background,
     };
     let dir = page_dir(a.out.as_deref())?;
     let up = scene.as_ref().map_or([0.0, 0.0, 1.0], |s| s.info.up);

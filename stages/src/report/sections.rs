@@ -32,7 +32,7 @@ use super::html::{
 };
 use super::plot::{Series, line_plot};
 use crate::StageContext;
-use crate::images::{parse_rgb, save_png, select_views};
+use crate::images::{save_png, select_views};
 use crate::view::{self, ViewerOptions};
 
 /// Files of the sagp artifact the report shows.
@@ -369,7 +369,8 @@ fn metrics_background(metrics_dir: &Path) -> anyhow::Result<[f32; 3]> {
     let manifest = Manifest::read(metrics_dir)?;
     Ok(
         match manifest.params.get("background").and_then(|v| v.as_str()) {
-            Some(s) => parse_rgb(s)
+            Some(s) => urbangs_engine::config::parse_rgb(s)
+                .map_err(anyhow::Error::msg)
                 .with_context(|| format!("the metrics' background in {}", metrics_dir.display()))?,
             None => [0.0; 3],
         },

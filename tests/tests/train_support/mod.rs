@@ -9,11 +9,11 @@
 use urbangs_engine::densify::BackgroundSphere;
 use urbangs_engine::gaussians::Gaussians;
 use urbangs_engine::image::ImageF32;
-use urbangs_engine::metrics::psnr::psnr;
 use urbangs_engine::priors::align::{AlignParams, fit_view};
 use urbangs_engine::priors::maps::sample_depth;
 use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
 use urbangs_engine::synth::{Preset, Split, Synth, SynthConfig};
+use urbangs_engine::train::eval::mean_psnr_ssim;
 use urbangs_engine::train::init;
 use urbangs_engine::train::sky::{SkyLayout, SkySphere, sky_gaussians};
 use urbangs_engine::train::trainer::{TrainView, Trainer};
@@ -140,21 +140,15 @@ pub fn add_sky(d: &mut SynthData, layout: &SkyLayout) -> BackgroundSphere {
 /// Mean PSNR of the trainer's model over `views` (the render clamped to
 /// `[0, 1]`, as an image would be).
 pub fn mean_psnr(trainer: &Trainer, views: &[TrainView]) -> f64 {
-    let opts = RenderOptions {
-        background: trainer.config.background,
-        ..RenderOptions::default()
-    };
     let state = trainer.state().unwrap();
-    let mut sum = 0.0;
-    for v in views {
-        let (out, _) = CpuRasterizer
-            .forward(&state.model, &v.camera, &opts)
-            .unwrap();
-        let mut rgb = out.rgb;
-        rgb.data.iter_mut().for_each(|x| *x = x.clamp(0.0, 1.0));
-        sum += psnr(&rgb, &v.image).unwrap();
-    }
-    sum / views.len().max(1) as f64
+    mean_psnr_ssim(
+        &CpuRasterizer,
+        &state.model,
+        views,
+        trainer.config.background,
+    )
+    .unwrap()
+    .0
 }
 
 /// Median absolute error of the rendered depth against the exact depth over
