@@ -168,15 +168,34 @@ fn urbangs_view_shows_any_model_as_the_renderer_does() {
     };
     let (ready, img) = shot(&mut b, &full);
     let p_full = browser_common::psnr_where(&img, &reference, &covered);
+    // A moving frame's path: half the width and height off screen, scaled
+    // up to the canvas; the same scene, only softer.
+    let half = b
+        .eval(&format!(
+            "urbangsViewer.capture({}, {{fraction: 0.5}})",
+            Value::String(view.name.clone())
+        ))
+        .expect("capture at half resolution");
+    let half = browser_common::png_data_url(half["png"].as_str().unwrap());
+    assert_eq!(half.dimensions(), reference.dimensions());
+    let p_half = browser_common::psnr_where(&half, &reference, &covered);
     let (_, img) = shot(&mut b, &dc_only);
     let p_dc = browser_common::psnr_where(&img, &reference, &covered);
     let (ready_limited, _) = shot(&mut b, &limited);
     eprintln!(
         "urbangs view vs urbangs render (SH degree 3 pattern), view {}: {p_full:.2} dB; \
-         the page at SH degree 0: {p_dc:.2} dB; loaded {ready}",
+         half resolution {p_half:.2} dB; the page at SH degree 0: {p_dc:.2} dB; loaded {ready}",
         view.name
     );
     assert!(p_full >= 25.0, "{p_full:.2} dB");
+    assert!(
+        p_half >= 25.0 && p_half < p_full,
+        "half resolution: {p_half:.2} dB (full: {p_full:.2} dB)"
+    );
+    assert!(
+        ready["loadMs"].as_f64() <= ready["sharpMs"].as_f64(),
+        "the first picture comes before the full-resolution one: {ready}"
+    );
     assert!(
         p_dc < 20.0,
         "without view-dependent colour the page still scores {p_dc:.2} dB"

@@ -22,6 +22,16 @@
 
   const NEAR = 0.01; // the renderer's near plane for Gaussian means
   const TEX_W = 2048;
+  // Frames drawn while the view moves (and the first one) cover a fraction
+  // of the canvas's pixels, scaled up: fill rate bounds a software or small
+  // GPU, and a moving picture needs frames more than pixels. The first frame
+  // has PREVIEW_PIXELS; moving frames adapt their fraction towards
+  // MOTION_MS a frame; SETTLE_MS after the last change the full resolution
+  // follows.
+  const PREVIEW_PIXELS = 320 * 240;
+  const MOTION_MS = 60;
+  const SETTLE_MS = 200;
+  const MIN_SCALE = 0.125;
   const root = document.getElementById('splat-viewer');
   const DATA = window.URBANGS_SPLATS;
   let resolveReady, rejectReady;
@@ -413,6 +423,7 @@ void main() {
 
     // ---- the view: world-to-camera R, t and intrinsics K at its size ----
     let view = null, target = centre, current = -1, version = 0, queued = false, capturing = false;
+    let changedAt = 0, settleTimer = 0, drawnScale = 1;
     const eyeOf = (v) => scale(mulRtv(v.R, v.t), -1);
     const withEye = (R, eye, K) => ({ R, t: scale(mulRv(R, eye), -1), K });
     // The view drawn on a canvas of w×h: the same camera, intrinsics
@@ -424,6 +435,7 @@ void main() {
     }
     function setView(v, keepTarget) {
       view = v;
+      changedAt = performance.now();
       if (!keepTarget) {
         const eye = eyeOf(v), f = row(v.R, 2);
         target = add(eye, scale(f, Math.max(dot(sub(centre, eye), f), 0.1 * radius)));
@@ -589,9 +601,39 @@ void main() {
 
     // ---- drawing ----
     const state = { colour: 'rgb', splats: true, frusta: true, mesh: false };
-    function draw(s) {
-      const w = canvas.width, h = canvas.height, v = sized(view, w, h), K = v.K;
+    // The off-screen target of reduced-resolution frames: canvas-sized, so
+    // a changing fraction draws into its corner without reallocating.
+    let offscreen = null;
+    function offscreenTarget() {
+      const W = canvas.width, H = canvas.height;
+      if (offscreen && offscreen.W === W && offscreen.H === H) return offscreen;
+      if (offscreen) {
+        gl.deleteFramebuffer(offscreen.fb);
+        offscreen.rbs.forEach((rb) => gl.deleteRenderbuffer(rb));
+      }
+      const fb = gl.createFramebuffer();
+      gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+      const rbs = [[gl.RGBA8, gl.COLOR_ATTACHMENT0], [gl.DEPTH_COMPONENT24, gl.DEPTH_ATTACHMENT]].map(([format, at]) => {
+        const rb = gl.createRenderbuffer();
+        gl.bindRenderbuffer(gl.RENDERBUFFER, rb);
+        gl.renderbufferStorage(gl.RENDERBUFFER, format, W, H);
+        gl.framebufferRenderbuffer(gl.FRAMEBUFFER, at, gl.RENDERBUFFER, rb);
+        return rb;
+      });
+      gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      offscreen = { fb, rbs, W, H };
+      return offscreen;
+    }
+    // Draws the view with state `s` on the canvas; at `fraction` < 1 of its
+    // width and height off screen first, then scaled up to the canvas.
+    function draw(s, fraction = 1) {
+      const W = canvas.width, H = canvas.height;
+      const reduced = fraction < 1 ? offscreenTarget() : null;
+      const w = reduced ? Math.max(1, Math.round(W * fraction)) : W;
+      const h = reduced ? Math.max(1, Math.round(H * fraction)) : H;
+      const v = sized(view, w, h), K = v.K;
       const eye = eyeOf(v), near = Math.max(1e-4 * radius, 1e-3), far = 1e3 * radius;
+      gl.bindFramebuffer(gl.FRAMEBUFFER, reduced ? reduced.fb : null);
       gl.viewport(0, 0, w, h);
       gl.clearColor(bg[0], bg[1], bg[2], 1);
       gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
@@ -640,16 +682,50 @@ void main() {
         gl.drawArrays(gl.LINES, 0, frustaGeo.count);
       }
       gl.bindVertexArray(null);
+      if (reduced) {
+        gl.bindFramebuffer(gl.READ_FRAMEBUFFER, reduced.fb);
+        gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
+        gl.blitFramebuffer(0, 0, w, h, 0, 0, W, H, gl.COLOR_BUFFER_BIT, gl.LINEAR);
+        gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+      }
+      drawnScale = fraction;
     }
+    // Milliseconds of draw(s, fraction), waited for with a one-pixel read.
+    function timedDraw(s, fraction) {
+      const t = performance.now();
+      draw(s, fraction);
+      gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(4));
+      return performance.now() - t;
+    }
+    const previewFraction = () => Math.min(1, Math.sqrt(PREVIEW_PIXELS / (canvas.width * canvas.height)));
+    let motionFraction = 1, onFullFrame = null;
+    // The next frame: at full resolution once the view has been still for
+    // SETTLE_MS, otherwise at the motion fraction, which each such frame
+    // moves towards MOTION_MS (frame time follows the pixel count).
     function redraw() {
       if (queued || capturing) return;
       queued = true;
-      requestAnimationFrame(() => { queued = false; if (!capturing) { draw(state); showStatus(); } });
+      requestAnimationFrame(() => {
+        queued = false;
+        if (capturing) return;
+        const still = performance.now() - changedAt;
+        if (still >= SETTLE_MS) {
+          if (onFullFrame) { timedDraw(state, 1); onFullFrame(); onFullFrame = null; } else draw(state);
+        } else {
+          const ms = timedDraw(state, motionFraction);
+          const next = motionFraction * Math.min(2, Math.max(0.5, Math.sqrt(MOTION_MS / Math.max(ms, 1))));
+          motionFraction = Math.min(1, Math.max(MIN_SCALE, next));
+          clearTimeout(settleTimer);
+          settleTimer = setTimeout(redraw, SETTLE_MS - still);
+        }
+        showStatus();
+      });
     }
     function showStatus() {
       const name = current >= 0 ? ` · view: ${cams[current].split} ${cams[current].name}` : '';
+      const res = drawnScale < 1 ? ` · drawn at ${Math.round(100 * drawnScale)} % resolution` : '';
       statusLine.textContent = `${drawCount.toLocaleString('en')} of ${M.n.toLocaleString('en')} Gaussians in view` +
-        ` · loaded in ${Math.round(api.loadMs || 0)} ms · sort ${sortMs.toFixed(0)} ms${name}`;
+        ` · loaded in ${Math.round(api.loadMs || 0)} ms · sort ${sortMs.toFixed(0)} ms${name}${res}`;
     }
 
     // ---- controls ----
@@ -780,7 +856,9 @@ void main() {
     // Draws `spec` (a camera name or {R, t, fx, fy, cx, cy, width, height},
     // R row-major world-to-camera) at its own resolution, without frusta;
     // opts: colour 'rgb' (SH, default) or 'blocks', splats (default true),
-    // mesh (default false). Resolves to {png: data URL, width, height}.
+    // mesh (default false), fraction (default 1: of the width and height
+    // drawn, then scaled up, as moving frames are). Resolves to
+    // {png: data URL, width, height}.
     api.capture = async (spec, opts = {}) => {
       const { i, v } = cameraView(spec);
       capturing = true;
@@ -790,7 +868,8 @@ void main() {
         current = i;
         setView(v, false);
         await sorted();
-        draw({ colour: opts.colour || 'rgb', splats: opts.splats !== false, frusta: false, mesh: !!opts.mesh });
+        draw({ colour: opts.colour || 'rgb', splats: opts.splats !== false, frusta: false, mesh: !!opts.mesh },
+          Math.min(1, opts.fraction || 1));
         return { png: canvas.toDataURL('image/png'), width: canvas.width, height: canvas.height, drawn: drawCount };
       } finally {
         capturing = false;
@@ -818,14 +897,22 @@ void main() {
     };
 
     phase('setup');
+    // Loaded: the first picture is on the canvas, at PREVIEW_PIXELS; the
+    // full-resolution frame follows at once (`sharpMs`).
     sorted().then(() => {
       phase('first sort');
-      draw(state);
-      gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(4));
+      const fraction = previewFraction();
+      timedDraw(state, fraction);
       phase('first frame');
       api.loadMs = performance.now();
       showStatus();
-      resolveReady({ loadMs: api.loadMs, startMs: t0, phases, gaussians: M.n, sortMs });
+      motionFraction = fraction;
+      onFullFrame = () => {
+        phase('full-resolution frame');
+        api.sharpMs = performance.now();
+        resolveReady({ loadMs: api.loadMs, sharpMs: api.sharpMs, previewFraction: fraction, startMs: t0, phases, gaussians: M.n, sortMs });
+      };
+      redraw();
     });
   }
 
