@@ -16,10 +16,11 @@
 //!   view at its design resolution, so densifying it would only grow the sky
 //!   at the expense of the scene (and size SAGP's cells from the sky
 //!   sphere).
-//! * Prune: opacity below `min_opacity`, and (after the first opacity reset)
-//!   Gaussians larger than `max_screen_size` pixels on screen or than
-//!   `big_world_fraction · extent` in the world — except background (sky)
-//!   Gaussians beyond [`DensifyConfig::background`].
+//! * Prune: opacity below `min_opacity`, and (from the iteration of 3DGS's
+//!   first opacity reset, scaled to the run length) Gaussians larger than
+//!   `max_screen_size` pixels on screen or than `big_world_fraction · extent`
+//!   in the world — except background (sky) Gaussians beyond
+//!   [`DensifyConfig::background`].
 //! * Opacity reset: opacities are clamped to at most 0.01 and their Adam
 //!   moments forgotten.
 //! * Pruning hooks: [`PruneSchedule`] turns fractions of training into
@@ -50,7 +51,7 @@ pub struct DensifyConfig {
     /// Gaussians with a lower opacity are pruned
     #[arg(long, default_value_t = 0.005)]
     pub min_opacity: f32,
-    /// Screen radius in pixels above which a Gaussian is pruned (after the first opacity reset, as 3DGS)
+    /// Screen radius in pixels above which a Gaussian is pruned (from the iteration of 3DGS's first opacity reset, scaled)
     #[arg(long, default_value_t = 20.0)]
     pub max_screen_size: f32,
     /// World size, as a fraction of the extent, above which a Gaussian is pruned (same condition)
@@ -101,6 +102,8 @@ pub struct DensifySchedule {
     pub until: u64,
     pub interval: u64,
     pub opacity_reset_interval: u64,
+    /// Oversized Gaussians are pruned after this iteration.
+    pub prune_big_after: u64,
 }
 
 /// The reference run length of 3DGS's schedule.
@@ -114,6 +117,12 @@ impl DensifySchedule {
     /// never below `min_reset_interval` (opacities need some hundreds of
     /// iterations to recover from a reset; a short run that cannot afford
     /// that gets no reset, like OpenSplat at 2000 iterations).
+    ///
+    /// Size pruning starts where 3DGS's first reset falls, scaled but not
+    /// floored: 3DGS waits for it so the large initial Gaussians get a
+    /// chance to shrink, and a run whose floored reset interval outlasts its
+    /// densification window would otherwise never prune a floater for its
+    /// size (a 2000-iteration run, or any refinement of ≤ 2000 iterations).
     pub fn scaled(total: u64, min_interval: u64, min_reset_interval: u64) -> DensifySchedule {
         let s = |it: u64| ((it as f64) * total as f64 / REFERENCE_ITERATIONS as f64).round() as u64;
         DensifySchedule {
@@ -121,6 +130,7 @@ impl DensifySchedule {
             until: s(15_000),
             interval: s(100).max(min_interval).max(1),
             opacity_reset_interval: s(3000).max(min_reset_interval).max(1),
+            prune_big_after: s(3000),
         }
     }
 
@@ -139,9 +149,9 @@ impl DensifySchedule {
         it < self.until
     }
 
-    /// Whether oversized Gaussians are pruned at `it` (after the first reset).
+    /// Whether oversized Gaussians are pruned at `it`.
     pub fn prune_big(&self, it: u64) -> bool {
-        it > self.opacity_reset_interval
+        it > self.prune_big_after
     }
 }
 
@@ -557,7 +567,8 @@ mod tests {
                 from: 500,
                 until: 15_000,
                 interval: 100,
-                opacity_reset_interval: 3000
+                opacity_reset_interval: 3000,
+                prune_big_after: 3000,
             }
         );
         let short = DensifySchedule::scaled(3000, 20, 300);
@@ -575,6 +586,12 @@ mod tests {
         let s2k = DensifySchedule::scaled(2000, 100, 1000);
         assert_eq!((s2k.from, s2k.until, s2k.interval), (33, 1000, 100));
         assert!((0..=2000).all(|it| !s2k.reset_at(it)));
+        // … but still prunes oversized Gaussians at its densification steps
+        // after 200 (3DGS's first reset, scaled).
+        let big: Vec<u64> = (0..=2000)
+            .filter(|&it| s2k.densify_at(it) && s2k.prune_big(it))
+            .collect();
+        assert_eq!(big, (300..1000).step_by(100).collect::<Vec<_>>());
     }
 
     #[test]
