@@ -31,7 +31,7 @@
   const PREVIEW_PIXELS = 320 * 240;
   const MOTION_MS = 60;
   const SETTLE_MS = 200;
-  const MIN_SCALE = 0.125;
+  const MIN_FRACTION = 0.125;
   const root = document.getElementById('splat-viewer');
   const DATA = window.URBANGS_SPLATS;
   let resolveReady, rejectReady;
@@ -423,7 +423,7 @@ void main() {
 
     // ---- the view: world-to-camera R, t and intrinsics K at its size ----
     let view = null, target = centre, current = -1, version = 0, queued = false, capturing = false;
-    let changedAt = 0, settleTimer = 0, drawnScale = 1;
+    let changedAt = 0, settleTimer = 0, drawnFraction = 1;
     const eyeOf = (v) => scale(mulRtv(v.R, v.t), -1);
     const withEye = (R, eye, K) => ({ R, t: scale(mulRv(R, eye), -1), K });
     // The view drawn on a canvas of w×h: the same camera, intrinsics
@@ -688,7 +688,7 @@ void main() {
         gl.blitFramebuffer(0, 0, w, h, 0, 0, W, H, gl.COLOR_BUFFER_BIT, gl.LINEAR);
         gl.bindFramebuffer(gl.FRAMEBUFFER, null);
       }
-      drawnScale = fraction;
+      drawnFraction = fraction;
     }
     // Milliseconds of draw(s, fraction), waited for with a one-pixel read.
     function timedDraw(s, fraction) {
@@ -714,7 +714,7 @@ void main() {
         } else {
           const ms = timedDraw(state, motionFraction);
           const next = motionFraction * Math.min(2, Math.max(0.5, Math.sqrt(MOTION_MS / Math.max(ms, 1))));
-          motionFraction = Math.min(1, Math.max(MIN_SCALE, next));
+          motionFraction = Math.min(1, Math.max(MIN_FRACTION, next));
           clearTimeout(settleTimer);
           settleTimer = setTimeout(redraw, SETTLE_MS - still);
         }
@@ -723,7 +723,7 @@ void main() {
     }
     function showStatus() {
       const name = current >= 0 ? ` · view: ${cams[current].split} ${cams[current].name}` : '';
-      const res = drawnScale < 1 ? ` · drawn at ${Math.round(100 * drawnScale)} % resolution` : '';
+      const res = drawnFraction < 1 ? ` · drawn at ${Math.round(100 * drawnFraction)} % resolution` : '';
       statusLine.textContent = `${drawCount.toLocaleString('en')} of ${M.n.toLocaleString('en')} Gaussians in view` +
         ` · loaded in ${Math.round(api.loadMs || 0)} ms · sort ${sortMs.toFixed(0)} ms${name}${res}`;
     }
