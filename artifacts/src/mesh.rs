@@ -1,7 +1,9 @@
 //! The `mesh` artifact: the extracted surface as `mesh.ply` (binary PLY,
 //! see [`crate::ply_mesh`]) and `mesh.glb` (binary glTF 2.0 through the
 //! `gltf` crate's JSON types), both with positions, unit vertex normals and
-//! vertex colours, plus `mesh.json` with counts and the fusion statistics.
+//! vertex colours, plus `mesh.json` with counts, the fusion statistics
+//! (`stats`) and the [`FusionRecord`] (`fusion`: the extraction and the
+//! views fused, so the metrics stage can rerun it on exact depth).
 //!
 //! glTF layout: one buffer, one bufferView per attribute, `POSITION`
 //! (float VEC3 with min/max), `NORMAL` (float VEC3), `COLOR_0` (normalised
@@ -15,8 +17,10 @@ use std::path::Path;
 use gltf::json;
 use json::validation::Checked::Valid;
 use json::validation::USize64;
+use serde::{Deserialize, Serialize};
 use urbangs_engine::image::quantise;
 use urbangs_engine::mesh::TriangleMesh;
+use urbangs_engine::mesh::fusion::Extraction;
 
 use crate::ply_mesh::{PlyMeshError, read_ply_mesh, write_ply_mesh};
 
@@ -24,6 +28,15 @@ pub const KIND: &str = "mesh";
 pub const SCHEMA_VERSION: u32 = 1;
 pub const PLY_FILE: &str = "mesh.ply";
 pub const GLB_FILE: &str = "mesh.glb";
+pub const INFO_FILE: &str = "mesh.json";
+
+/// How the mesh was made from depth maps: the extraction and the names of
+/// the scene views fused, in order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FusionRecord {
+    pub extraction: Extraction,
+    pub views: Vec<String>,
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum MeshExportError {
@@ -245,11 +258,27 @@ pub fn read_mesh(dir: &Path) -> Result<TriangleMesh, PlyMeshError> {
     read_ply_mesh(&dir.join(PLY_FILE))
 }
 
-/// Writes `mesh.ply`, `mesh.glb` and `mesh.json` (the given statistics
-/// plus vertex/triangle counts) into an artifact directory.
+/// The [`FusionRecord`] in a mesh artifact's [`INFO_FILE`]; `None` for a
+/// mesh written before it was recorded.
+pub fn read_fusion_record(dir: &Path) -> Result<Option<FusionRecord>, String> {
+    let path = dir.join(INFO_FILE);
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut info: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    match info.get_mut("fusion").map(serde_json::Value::take) {
+        None | Some(serde_json::Value::Null) => Ok(None),
+        Some(v) => serde_json::from_value(v)
+            .map(Some)
+            .map_err(|e| format!("{}: 'fusion': {e}", path.display())),
+    }
+}
+
+/// Writes `mesh.ply`, `mesh.glb` and `mesh.json` (vertex/triangle counts,
+/// the given statistics and the fusion record) into an artifact directory.
 pub fn write_mesh_files(
     dir: &Path,
     mesh: &TriangleMesh,
+    fusion: &FusionRecord,
     stats: serde_json::Value,
 ) -> Result<(), MeshExportError> {
     write_ply_mesh(&dir.join(PLY_FILE), mesh)?;
@@ -258,8 +287,9 @@ pub fn write_mesh_files(
         "vertices": mesh.positions.len(),
         "triangles": mesh.triangles.len(),
         "stats": stats,
+        "fusion": fusion,
     });
-    let path = dir.join("mesh.json");
+    let path = dir.join(INFO_FILE);
     let text = serde_json::to_string_pretty(&info).expect("JSON values serialise");
     std::fs::write(&path, text).map_err(|source| MeshExportError::Io {
         path: path.display().to_string(),

@@ -9,9 +9,12 @@
 use std::process::Command;
 
 use glam::DVec3;
-use urbangs_artifacts::mesh::{GLB_FILE, PLY_FILE, write_mesh_files};
+use urbangs_artifacts::mesh::{
+    FusionRecord, GLB_FILE, PLY_FILE, read_fusion_record, write_mesh_files,
+};
 use urbangs_artifacts::ply_mesh::read_ply_mesh;
 use urbangs_engine::mesh::TriangleMesh;
+use urbangs_engine::mesh::fusion::Extraction;
 use urbangs_engine::mesh::postprocess::{CleanupOptions, clean_mesh};
 use urbangs_engine::mesh::tsdf::{TsdfParams, TsdfVolume};
 use urbangs_tests::analytic::{render_spheres, ring};
@@ -37,7 +40,25 @@ fn mesh_files_round_trip_and_glb_passes_the_khronos_validator() {
     let mesh = sphere_mesh();
     assert!(mesh.triangles.len() > 500);
     let dir = tempfile::tempdir().unwrap();
-    write_mesh_files(dir.path(), &mesh, serde_json::json!({"test": true})).unwrap();
+    let fusion = FusionRecord {
+        extraction: Extraction {
+            tsdf: TsdfParams {
+                voxel_length: 0.03,
+                sdf_trunc: 0.09,
+                depth_trunc: 5.0,
+            },
+            cleanup: CleanupOptions::default(),
+        },
+        views: vec!["a.png".into(), "b.png".into()],
+    };
+    write_mesh_files(
+        dir.path(),
+        &mesh,
+        &fusion,
+        serde_json::json!({"test": true}),
+    )
+    .unwrap();
+    assert_eq!(read_fusion_record(dir.path()).unwrap(), Some(fusion));
     let back = read_ply_mesh(&dir.path().join(PLY_FILE)).unwrap();
     assert_eq!(back.positions, mesh.positions);
     assert_eq!(back.triangles, mesh.triangles);

@@ -1,11 +1,15 @@
 //! Glue between the rasteriser and TSDF fusion: which depth of a render
 //! goes into the volume (intersection `D̂` or median), masked where the
-//! model is too transparent to trust, and the default fusion parameters
-//! for a scene.
+//! model is too transparent to trust, the default fusion parameters for a
+//! scene, and [`Extraction`]: everything besides the depth maps that
+//! decides the mesh, so the same extraction can be rerun on other depth
+//! (the oracle of `crate::metrics::oracle` runs it on exact depth).
 
 use serde::{Deserialize, Serialize};
 
-use super::tsdf::TsdfParams;
+use super::TriangleMesh;
+use super::postprocess::{CleanupOptions, CleanupReport, clean_mesh};
+use super::tsdf::{TsdfError, TsdfParams, TsdfVolume};
 use crate::camera::Camera;
 use crate::gaussians::Gaussians;
 use crate::image::ImageF32;
@@ -116,6 +120,54 @@ pub fn default_params(radius: f64, median_fx: f64) -> TsdfParams {
         p.sdf_trunc = 5.0 * p.voxel_length;
     }
     p
+}
+
+/// [`default_params`] for fusing `cameras` (the median of their `fx`) in
+/// a scene of camera extent `radius`.
+pub fn default_params_for<'a>(
+    radius: f64,
+    cameras: impl IntoIterator<Item = &'a Camera>,
+) -> TsdfParams {
+    let mut fx: Vec<f64> = cameras.into_iter().map(|c| c.intrinsics.fx).collect();
+    fx.sort_by(f64::total_cmp);
+    default_params(radius, fx.get(fx.len() / 2).copied().unwrap_or(0.0))
+}
+
+/// How depth maps become a mesh: TSDF fusion with `tsdf`, marching cubes
+/// at the zero level, then `cleanup`. The mesh stage records it in
+/// `mesh.json` with the views it fused.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Extraction {
+    pub tsdf: TsdfParams,
+    pub cleanup: CleanupOptions,
+}
+
+/// What [`Extraction::extract`] produced.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExtractedMesh {
+    /// The cleaned mesh.
+    pub mesh: TriangleMesh,
+    /// Triangles marching cubes produced before the clean-up.
+    pub raw_triangles: usize,
+    pub cleanup: CleanupReport,
+}
+
+impl Extraction {
+    /// An empty volume to fuse views into.
+    pub fn volume(&self) -> Result<TsdfVolume, TsdfError> {
+        TsdfVolume::new(self.tsdf)
+    }
+
+    /// The zero level of `volume`, cleaned up.
+    pub fn extract(&self, volume: &TsdfVolume) -> ExtractedMesh {
+        let raw = volume.extract_mesh();
+        let (mesh, cleanup) = clean_mesh(&raw, &self.cleanup);
+        ExtractedMesh {
+            mesh,
+            raw_triangles: raw.triangles.len(),
+            cleanup,
+        }
+    }
 }
 
 #[cfg(test)]

@@ -3,20 +3,22 @@
 //! views, fuses them into a sparse TSDF (`urbangs_engine::mesh::tsdf`),
 //! extracts the zero level with marching cubes and keeps the largest
 //! connected components. Writes `mesh.ply`, `mesh.glb` and `mesh.json`
-//! (counts, the fusion parameters used, time and voxel memory).
+//! (counts, voxel memory, and under `fusion` the extraction and the views
+//! fused, which the metrics stage reruns on exact depth for its oracle row).
 
 use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
-use urbangs_artifacts::mesh::{self, write_mesh_files};
+use urbangs_artifacts::mesh::{self, FusionRecord, write_mesh_files};
 use urbangs_artifacts::model::load_renderable;
 use urbangs_artifacts::protocol::Event;
 use urbangs_artifacts::scene::{Scene, Split};
-use urbangs_engine::mesh::fusion::{DepthSource, default_params, render_fusion_frame};
-use urbangs_engine::mesh::postprocess::{CleanupOptions, clean_mesh};
-use urbangs_engine::mesh::tsdf::TsdfVolume;
+use urbangs_engine::mesh::fusion::{
+    DepthSource, Extraction, default_params_for, render_fusion_frame,
+};
+use urbangs_engine::mesh::postprocess::CleanupOptions;
 use urbangs_engine::raster::CpuRasterizer;
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
 
@@ -38,10 +40,10 @@ struct MeshParams {
     #[arg(long, default_value_t = 0.5)]
     alpha_min: f32,
     /// Connected components kept (largest first)
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = CleanupOptions::default().keep_components)]
     keep_components: usize,
     /// Components with fewer triangles are dropped
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = CleanupOptions::default().min_component_triangles)]
     min_component_triangles: usize,
     /// Fuse at most this many training views, evenly spaced (default: all)
     #[arg(long)]
@@ -91,12 +93,7 @@ impl Stage for MeshStage {
         }
 
         let radius = scene.info.bounds.camera_radius;
-        let mut fx: Vec<f64> = views
-            .iter()
-            .map(|&v| scene.views()[v].camera.intrinsics.fx)
-            .collect();
-        fx.sort_by(f64::total_cmp);
-        let mut tsdf = default_params(radius, fx[fx.len() / 2]);
+        let mut tsdf = default_params_for(radius, views.iter().map(|&v| &scene.views()[v].camera));
         if let Some(d) = params.depth_trunc {
             tsdf.depth_trunc = d;
         }
@@ -107,7 +104,14 @@ impl Stage for MeshStage {
         if let Some(s) = params.sdf_trunc {
             tsdf.sdf_trunc = s;
         }
-        let mut volume = TsdfVolume::new(tsdf).with_context(|| {
+        let extraction = Extraction {
+            tsdf,
+            cleanup: CleanupOptions {
+                keep_components: params.keep_components,
+                min_component_triangles: params.min_component_triangles,
+            },
+        };
+        let mut volume = extraction.volume().with_context(|| {
             format!("scene radius {radius}; set --voxel-length/--sdf-trunc/--depth-trunc")
         })?;
 
@@ -143,18 +147,14 @@ impl Stage for MeshStage {
         let fuse_s = fuse_start.elapsed().as_secs_f64();
 
         let extract_start = Instant::now();
-        let raw = pool.install(|| volume.extract_mesh());
-        let opts = CleanupOptions {
-            keep_components: params.keep_components,
-            min_component_triangles: params.min_component_triangles,
-        };
-        let (clean, report) = clean_mesh(&raw, &opts);
+        let extracted = pool.install(|| extraction.extract(&volume));
         let extract_s = extract_start.elapsed().as_secs_f64();
-        if clean.triangles.is_empty() {
+        let report = extracted.cleanup;
+        if extracted.mesh.triangles.is_empty() {
             bail!(
                 "the fused surface is empty after clean-up ({} raw triangles, {} of {} components under {} triangles); \
                  check --alpha-min ({}), --depth-trunc ({}) and --voxel-length ({})",
-                raw.triangles.len(),
+                extracted.raw_triangles,
                 report.components - report.kept_components,
                 report.components,
                 params.min_component_triangles,
@@ -171,7 +171,7 @@ impl Stage for MeshStage {
             "valid_pixels": valid_pixels,
             "blocks": volume.block_count(),
             "voxel_bytes": volume.voxel_bytes(),
-            "raw_triangles": raw.triangles.len(),
+            "raw_triangles": extracted.raw_triangles,
             "cleanup": report,
         });
         ctx.write_timings(&serde_json::json!({
@@ -179,7 +179,14 @@ impl Stage for MeshStage {
             "extract_seconds": extract_s,
             "total_seconds": start.elapsed().as_secs_f64(),
         }))?;
-        write_mesh_files(ctx.out_dir(), &clean, stats)?;
+        let fusion = FusionRecord {
+            extraction,
+            views: views
+                .iter()
+                .map(|&v| scene.views()[v].name.clone())
+                .collect(),
+        };
+        write_mesh_files(ctx.out_dir(), &extracted.mesh, &fusion, stats)?;
         Ok(())
     }
 }
