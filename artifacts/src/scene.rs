@@ -31,6 +31,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use urbangs_engine::camera::Camera;
 use urbangs_engine::image::ImageF32;
+use urbangs_engine::metrics::geometry::CropVolume;
 
 use crate::colmap::ColmapError;
 use crate::manifest::{Manifest, ManifestError};
@@ -167,6 +168,12 @@ pub struct GtGeometry {
     pub meta: Option<String>,
     /// Row-major 4×4 mapping GT coordinates into the COLMAP frame.
     pub transform: [[f64; 4]; 4],
+    /// The region the geometry is scored in, in the scene's frame, when the
+    /// dataset defines one (the synthetic city: its GT's extent; see
+    /// `urbangs_engine::synth::Synth::eval_crop`). The metrics stage crops
+    /// to it unless told otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub crop: Option<CropVolume>,
 }
 
 /// GT points in the scene's frame, the file they came from and its

@@ -8,7 +8,7 @@
 //! DIR/val/images/*.png    val/sparse/0/...   (poses only, no points)
 //! DIR/gt/depth/<stem>.npy   z-depth HxW float32, 0 = sky
 //! DIR/gt/normal/<stem>.npy  camera-frame normals HxWx3 float32 towards the camera, 0 = sky
-//! DIR/gt/points.ply  DIR/gt/mesh.ply  DIR/gt/scene.json
+//! DIR/gt/points.ply  DIR/gt/mesh.ply  DIR/gt/scene.json (with the evaluation crop)
 //! DIR/priors/depth/<stem>.npy   relative inverse depth in [0, 1]
 //! DIR/priors/normal/<stem>.npy  noisy camera-frame normals
 //! DIR/preview/{rgb,depth,normal}.png  one view with colour-mapped GT
@@ -250,8 +250,13 @@ pub fn write_ground_truth(
     )
 }
 
+/// The key of `gt/scene.json` that holds the region the geometry is scored
+/// in (a `CropVolume`, metres), which the importer carries into the
+/// scene's [`crate::scene::GtGeometry::crop`].
+pub const EVAL_CROP_KEY: &str = "eval_crop";
+
 /// `gt/scene.json`: the city's frame, conventions, views, SfM statistics,
-/// GT sizes and the full config.
+/// GT sizes, the evaluation crop and the full config.
 pub fn write_scene_json(
     out: &Path,
     synth: &Synth,
@@ -275,6 +280,7 @@ pub fn write_scene_json(
         "bounds": {"min": b.min.to_array(), "max": b.max.to_array()},
         "city_footprint": {"min": lo.to_array(), "max": hi.to_array()},
         "sample_area": {"min": synth.sample_area().0.to_array(), "max": synth.sample_area().1.to_array()},
+        EVAL_CROP_KEY: synth.eval_crop(),
         "conventions": {
             "depth": "z-depth in metres along the camera's optical axis at pixel centres; 0 where the pixel sees the sky",
             "normal": "unit normals in the OpenCV camera frame (x right, y down, z forward) pointing towards the camera; (0,0,0) for sky",

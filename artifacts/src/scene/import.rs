@@ -17,6 +17,7 @@ use image::imageops::FilterType;
 use image::{GrayImage, ImageEncoder, RgbImage};
 use rayon::prelude::*;
 use urbangs_engine::camera::{Camera, Intrinsics, Pose};
+use urbangs_engine::metrics::geometry::CropVolume;
 use urbangs_engine::undistort::{DistortedCamera, Distortion, remap_bilinear};
 
 use super::bounds::{ground_and_up, scene_bounds};
@@ -30,6 +31,7 @@ use super::{
 };
 use crate::colmap::select::select_model;
 use crate::colmap::{self, CameraModel, Model, read_model};
+use crate::synth_dataset::EVAL_CROP_KEY;
 
 /// How images are resized (3DGS' / CityGaussian's `resolution` option).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -389,6 +391,7 @@ fn carry_gt(gt: &GtSource, out: &Path, views: &mut [View]) -> Result<GtGeometry,
                 mesh: None,
                 meta: None,
                 transform,
+                crop: None,
             })
         }
         GtSource::Synthetic { dir } => {
@@ -399,15 +402,37 @@ fn carry_gt(gt: &GtSource, out: &Path, views: &mut [View]) -> Result<GtGeometry,
                 v.gt_depth = rel(&format!("depth/{stem}.npy"));
                 v.gt_normal = rel(&format!("normal/{stem}.npy"));
             }
+            let meta = rel("scene.json");
+            let crop = match &meta {
+                Some(m) => synthetic_eval_crop(&out.join(m))?,
+                None => None,
+            };
             Ok(GtGeometry {
                 source: "synthetic".into(),
                 points: rel("points.ply"),
                 mesh: rel("mesh.ply"),
-                meta: rel("scene.json"),
+                meta,
                 transform: IDENTITY,
+                crop,
             })
         }
     }
+}
+
+/// The evaluation crop the synthetic generator wrote into `gt/scene.json`
+/// (absent in datasets made before it did); the GT frame is the scene's.
+fn synthetic_eval_crop(path: &Path) -> Result<Option<CropVolume>, SceneError> {
+    let text = std::fs::read_to_string(path).map_err(|e| SceneError::io(path, e))?;
+    let meta: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| SceneError::file(path, format!("not valid JSON: {e}")))?;
+    let Some(crop) = meta.get(EVAL_CROP_KEY) else {
+        return Ok(None);
+    };
+    let crop: CropVolume = serde_json::from_value(crop.clone())
+        .map_err(|e| SceneError::file(path, format!("'{EVAL_CROP_KEY}': {e}")))?;
+    crop.validate()
+        .map_err(|e| SceneError::file(path, format!("'{EVAL_CROP_KEY}': {e}")))?;
+    Ok(Some(crop))
 }
 
 /// COLMAP point id → index into the scene's points. Ids are usually

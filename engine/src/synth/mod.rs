@@ -8,7 +8,8 @@
 //! * [`rig`] plans the aerial camera rig and the train/val split;
 //! * [`render`] is the exact CPU ray caster (colour, z-depth, normals);
 //! * [`sfm`] simulates COLMAP's sparse output, [`priors`] monocular priors,
-//!   [`gt`] the dense point cloud and the mesh; [`presets`] name configs.
+//!   [`gt`] the dense point cloud and the mesh, [`Synth::eval_crop`] the
+//!   region geometry is scored in; [`presets`] name configs.
 //!
 //! Everything is a pure function of ([`SynthConfig`], seed): same seed,
 //! same bits, for any thread count. No file I/O here; the `urbangs-synth`
@@ -37,6 +38,7 @@ pub use scene::Scene;
 pub use sfm::SfmModel;
 
 use crate::camera::Camera;
+use crate::metrics::geometry::CropVolume;
 
 /// A generated city with its camera rig; products are computed on demand
 /// so a caller can stream views to disk one at a time.
@@ -77,6 +79,22 @@ impl Synth {
         let (lo, hi) = self.scene.layout.footprint();
         let m = (hi - lo) * self.config.gt.ground_margin;
         (lo - m, hi + m)
+    }
+
+    /// The region the geometry is scored in (Tanks-and-Temples' crop
+    /// volume): the dense cloud's ground extent ([`Self::sample_area`]) in
+    /// x and y, so the ground the cameras see beyond it (which has no GT
+    /// points) is not counted against precision. In z it reaches one city
+    /// size below the ground and above the tallest shape, so floaters stay
+    /// counted.
+    pub fn eval_crop(&self) -> CropVolume {
+        let (lo, hi) = self.sample_area();
+        let reach = (hi - lo).max_element();
+        let b = &self.scene.bounds;
+        CropVolume::Aabb {
+            min: [lo.x, lo.y, b.min.z - reach],
+            max: [hi.x, hi.y, b.max.z + reach],
+        }
     }
 
     pub fn render(&self, view: &View) -> ViewRender {
@@ -166,6 +184,19 @@ mod tests {
             })
         };
         assert_eq!(run(1), run(3));
+    }
+
+    /// The crop cuts nothing the GT has, and does cut the ground beyond it.
+    #[test]
+    fn the_evaluation_crop_holds_every_gt_point() {
+        let s = tiny();
+        let crop = s.eval_crop();
+        let points = s.dense_points();
+        assert!(!points.is_empty());
+        assert!(points.iter().all(|p| crop.contains(&p.position.to_array())));
+        let (_, hi) = s.sample_area();
+        assert!(!crop.contains(&[hi.x + 1.0, 0.0, 0.0]));
+        assert!(crop.contains(&[0.0, 0.0, s.scene.bounds.max.z + 10.0]));
     }
 
     /// Known answer: where a pixel-centre ray reaches the ground plane, the
