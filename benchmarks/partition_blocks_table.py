@@ -8,7 +8,7 @@ baseline is the one-block model's metrics.json scored over LABEL's plan,
 the seam band/away of the same pixels without a partition.)
 Per configuration: refined blocks, their training views and refine
 iterations (from each block's train_stats.json), merged test PSNR, seam band vs away
-PSNR, mesh F1, elapsed wall time of the configuration's run (its own
+PSNR, mesh F1 and F1 / oracle F1, elapsed wall time of the configuration's run (its own
 stages partition → report; the prefix is cached) and the summed refine job
 time, and
 the peak RSS of the block processes (max and mean over refine jobs).
@@ -63,7 +63,7 @@ def main():
         its_cell = span([s["iterations"] for s in stats])
         elapsed = (rec.get("finished_unix") or 0) - rec["started_unix"]
         rows.append(
-            "| {} | {} | {} | {} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} / {} | {} |".format(
+            "| {} | {} | {} | {} | {} | {} | {} / {} | {} / {} | {} | {} | {} | {} | {} / {} | {} |".format(
                 label,
                 len(refine),
                 views_cell,
@@ -75,6 +75,7 @@ def main():
                 fmt(base.get("psnr_band")),
                 fmt(base.get("psnr_away")),
                 fmt(m.get("f1"), 3),
+                fmt(m.get("f1_over_oracle"), 3),
                 fmt(elapsed, 0),
                 fmt(sum(j["wall_s"] for j in refine), 0),
                 fmt(max(rss) if rss else None, 0),
@@ -87,10 +88,10 @@ def main():
         f"generated {datetime.now():%Y-%m-%d %H:%M}.\n"
     )
     print(
-        "| blocks | refined | training views per block | refine iterations per block | test PSNR | SSIM | seam PSNR band / away | same pixels, 1x1 model | F1 | stage wall s "
+        "| blocks | refined | training views per block | refine iterations per block | test PSNR | SSIM | seam PSNR band / away | same pixels, 1x1 model | F1 | F1 / oracle | stage wall s "
         "(partition→report, elapsed) | refine wall s (summed) | block peak RSS MiB max / mean | #GS |"
     )
-    print("| --- |" + " ---: |" * 12)
+    print("| --- |" + " ---: |" * 13)
     print("\n".join(rows))
 
 

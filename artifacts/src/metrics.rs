@@ -4,7 +4,10 @@
 //!
 //! Top-level keys: `psnr`, `ssim`, `lpips` (means over the test views),
 //! `precision`, `recall`, `f1`, `num_gaussians`, `model_bytes`; `views`
-//! holds the per-view values. A value that could not be measured is `null`
+//! holds the per-view values. Beside the geometry scores the oracle row
+//! (`urbangs_engine::metrics::oracle`): `precision_oracle`,
+//! `recall_oracle`, `f1_oracle` of the mesh the same extraction makes from
+//! the exact depth of the same views, and `f1_over_oracle` = F1 / F1_oracle. A value that could not be measured is `null`
 //! with the reason in `notes` (LPIPS without its weights is absent, never
 //! 0). An image identical to its reference has infinite PSNR, which JSON
 //! cannot hold: that view's `psnr` is `null` and the mean skips it, with a
@@ -17,6 +20,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use urbangs_engine::metrics::geometry::GeometryReport;
 use urbangs_engine::metrics::image::ViewScores;
+use urbangs_engine::metrics::oracle::f1_over_oracle;
 use urbangs_engine::partition::seams::{SeamOutcome, SeamScore};
 
 pub const KIND: &str = "metrics";
@@ -197,6 +201,18 @@ pub struct Metrics {
     pub f1: Option<f64>,
     /// The threshold the geometry scores use (scene units).
     pub dtau: Option<f64>,
+    /// The oracle row: the mesh's extraction run on the exact depth maps of
+    /// the same views, scored the same way (absent without GT depth).
+    #[serde(default)]
+    pub precision_oracle: Option<f64>,
+    #[serde(default)]
+    pub recall_oracle: Option<f64>,
+    #[serde(default)]
+    pub f1_oracle: Option<f64>,
+    /// `f1 / f1_oracle`: the share of what the protocol allows that the
+    /// model's mesh reaches.
+    #[serde(default)]
+    pub f1_over_oracle: Option<f64>,
     pub num_gaussians: Option<u64>,
     pub model_bytes: Option<u64>,
     pub views: Vec<ViewMetrics>,
@@ -252,6 +268,15 @@ impl Metrics {
         }
     }
 
+    /// Fills the oracle row from the oracle mesh's scores, and the ratio
+    /// once [`Self::set_geometry`] has filled F1.
+    pub fn set_oracle(&mut self, r: &GeometryReport) {
+        self.precision_oracle = Some(r.precision);
+        self.recall_oracle = Some(r.recall);
+        self.f1_oracle = Some(r.f1);
+        self.f1_over_oracle = self.f1.and_then(|f1| f1_over_oracle(f1, r.f1));
+    }
+
     /// Adds the (summarised) seam check, with a note when no test view
     /// straddles a block boundary.
     pub fn add_seams(&mut self, seams: Seams) {
@@ -267,14 +292,16 @@ impl Metrics {
     /// One line for the log: the means over the test views.
     pub fn summary_line(&self) -> String {
         format!(
-            "{} test views: PSNR {} SSIM {} LPIPS {}; P {} R {} F1 {}",
+            "{} test views: PSNR {} SSIM {} LPIPS {}; P {} R {} F1 {} (oracle F1 {}, F1/oracle {})",
             self.views.len(),
             cell(self.psnr, 4),
             cell(self.ssim, 4),
             cell(self.lpips, 4),
             cell(self.precision, 4),
             cell(self.recall, 4),
-            cell(self.f1, 4)
+            cell(self.f1, 4),
+            cell(self.f1_oracle, 4),
+            cell(self.f1_over_oracle, 4)
         )
     }
 
@@ -306,12 +333,12 @@ fn cell(v: Option<f64>, digits: usize) -> String {
 /// paper's tables (`—` where a value is absent).
 pub fn markdown_summary(rows: &[(&str, &Metrics)]) -> String {
     let mut s = String::from(
-        "| Scene | PSNR ↑ | SSIM ↑ | LPIPS ↓ | P ↑ | R ↑ | F1 ↑ | #GS (M) | Size (MB) |\n\
-         | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n",
+        "| Scene | PSNR ↑ | SSIM ↑ | LPIPS ↓ | P ↑ | R ↑ | F1 ↑ | F1 oracle | F1 / oracle ↑ | #GS (M) | Size (MB) |\n\
+         | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n",
     );
     for (label, m) in rows {
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             label.replace('|', "\\|"),
             cell(m.psnr, 2),
             cell(m.ssim, 3),
@@ -319,6 +346,8 @@ pub fn markdown_summary(rows: &[(&str, &Metrics)]) -> String {
             cell(m.precision, 3),
             cell(m.recall, 3),
             cell(m.f1, 3),
+            cell(m.f1_oracle, 3),
+            cell(m.f1_over_oracle, 3),
             cell(m.num_gaussians.map(|n| n as f64 / 1e6), 3),
             cell(m.model_bytes.map(|b| b as f64 / 1e6), 1),
         ));
@@ -435,6 +464,8 @@ mod tests {
             "precision",
             "recall",
             "f1",
+            "f1_oracle",
+            "f1_over_oracle",
             "num_gaussians",
             "model_bytes",
         ] {
@@ -444,17 +475,50 @@ mod tests {
     }
 
     #[test]
+    fn the_oracle_row_and_its_ratio() {
+        let report = |f1: f64| GeometryReport {
+            dtau: 0.5,
+            precision: f1,
+            recall: f1,
+            f1,
+            chamfer_l1: 0.1,
+            n_pred: 10,
+            n_gt: 10,
+            icp: None,
+        };
+        let mut m = Metrics::default();
+        m.set_geometry(&report(0.45));
+        m.set_oracle(&report(0.9));
+        assert_eq!(m.f1_oracle, Some(0.9));
+        assert_eq!(m.precision_oracle, Some(0.9));
+        assert!((m.f1_over_oracle.unwrap() - 0.5).abs() < 1e-15);
+        // An oracle of 0 gives no ratio rather than infinity.
+        m.set_oracle(&report(0.0));
+        assert_eq!(m.f1_over_oracle, None);
+        // Old metrics.json files without the oracle keys still read.
+        let old: Metrics = serde_json::from_str(
+            r#"{"psnr": 20.0, "ssim": null, "lpips": null,
+            "precision": null, "recall": null, "f1": null, "dtau": null, "num_gaussians": null,
+            "model_bytes": null, "views": []}"#,
+        )
+        .unwrap();
+        assert_eq!(old.f1_oracle, None);
+    }
+
+    #[test]
     fn write_read_and_tables() {
         let dir = tempfile::tempdir().unwrap();
         let mut m = Metrics::from_views(vec![view("v|1", 25.123, Some(0.2))]);
         m.f1 = Some(0.5);
+        m.f1_oracle = Some(0.8);
+        m.f1_over_oracle = Some(0.625);
         m.num_gaussians = Some(2_450_000);
         m.model_bytes = Some(600_000_000);
         m.write(dir.path(), "synthetic").unwrap();
         assert_eq!(Metrics::read(dir.path()).unwrap(), m);
         let md = std::fs::read_to_string(dir.path().join(TABLE_FILE)).unwrap();
         assert!(
-            md.contains("| synthetic | 25.12 | 0.900 | 0.200 | — | — | 0.500 | 2.450 | 600.0 |"),
+            md.contains("| synthetic | 25.12 | 0.900 | 0.200 | — | — | 0.500 | 0.800 | 0.625 | 2.450 | 600.0 |"),
             "{md}"
         );
         assert!(md.contains("| v\\|1 | 25.12 | 0.9000 | 0.2000 |"), "{md}");

@@ -27,6 +27,7 @@ use serde_json::Value;
 use urbangs_artifacts::manifest::{ArtifactWriter, MANIFEST_FILE, Manifest, Producer};
 use urbangs_artifacts::protocol::{EventSink, FanoutItem, InputRef, StageSpec};
 
+pub mod geometry;
 pub mod images;
 pub mod report;
 pub mod train;

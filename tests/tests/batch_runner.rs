@@ -24,6 +24,7 @@ fn metrics_json(psnr: f64, ssim: f64, lpips: f64, f1: f64, n: u64) -> String {
     serde_json::json!({
         "psnr": psnr, "ssim": ssim, "lpips": lpips,
         "precision": f1 + 0.01, "recall": f1 - 0.01, "f1": f1, "dtau": 0.25,
+        "precision_oracle": 0.95, "recall_oracle": 0.93, "f1_oracle": 0.94, "f1_over_oracle": f1 / 0.94,
         "num_gaussians": n, "model_bytes": n * 248, "views": []
     })
     .to_string()
@@ -225,6 +226,10 @@ fn tables_hold_the_entries_metrics_exactly() {
             ("precision", &gr),
             ("recall", &gr),
             ("f1", &gr),
+            ("precision_oracle", &gr),
+            ("recall_oracle", &gr),
+            ("f1_oracle", &gr),
+            ("f1_over_oracle", &gr),
             ("dtau", &gr),
         ] {
             let v: f64 = t[k].parse().unwrap();
@@ -241,10 +246,12 @@ fn tables_hold_the_entries_metrics_exactly() {
         );
         assert!(md.contains(&rend), "missing {rend} in\n{md}");
         let geo = format!(
-            "| {name} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            "| {name} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
             f("precision"),
             f("recall"),
             f("f1"),
+            f("f1_oracle"),
+            f("f1_over_oracle"),
             f("dtau")
         );
         assert!(md.contains(&geo), "missing {geo} in\n{md}");

@@ -199,6 +199,14 @@ fn report_of_a_tiny_run_matches_its_artifacts_and_regenerates() {
         m["lpips"].is_f64() && m["f1"].is_f64(),
         "LPIPS and F1 were measured: {m}"
     );
+    // The oracle row stands beside the F1 (its values checked above).
+    for key in ["f1_oracle", "f1_over_oracle"] {
+        assert!(m[key].is_f64(), "{key} was measured: {m}");
+        assert!(
+            numbers.iter().any(|(n, k, _)| n.is_empty() && k == key),
+            "{key} missing from the page"
+        );
+    }
     assert!(
         !html.contains("metrics.json says"),
         "renders disagree with the metrics:\n{html}"

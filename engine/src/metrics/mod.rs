@@ -1,12 +1,14 @@
 //! Evaluation metrics: image quality (PSNR, LPIPS; SSIM lives with the loss
 //! in `crate::loss::ssim` so training and evaluation share one
 //! implementation) and geometry (precision / recall / F1 of a mesh against a
-//! ground-truth point cloud, with optional ICP refinement).
+//! ground-truth point cloud, with optional ICP refinement, and the oracle
+//! row: the same extraction and scoring on exact depth).
 
 pub mod geometry;
 pub mod icp;
 pub mod image;
 pub mod lpips;
+pub mod oracle;
 pub mod psnr;
 
 use crate::image::ImageF32;

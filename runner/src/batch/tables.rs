@@ -82,14 +82,17 @@ pub fn markdown(report: &BatchReport) -> String {
             cell(m(e).and_then(|m| m.lpips), 3),
         );
     }
-    s += "\n## Geometry (mesh vs GT points)\n\n| Entry | P ↑ | R ↑ | F1 ↑ | dTau |\n| --- | ---: | ---: | ---: | ---: |\n";
+    s += "\n## Geometry (mesh vs GT points)\n\nOracle: the same extraction and scoring on the GT depth of the same views.\n\n\
+          | Entry | P ↑ | R ↑ | F1 ↑ | F1 oracle | F1 / oracle ↑ | dTau |\n| --- | ---: | ---: | ---: | ---: | ---: | ---: |\n";
     for e in es {
         s += &format!(
-            "| {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} |\n",
             row_label(e),
             cell(m(e).and_then(|m| m.precision), 3),
             cell(m(e).and_then(|m| m.recall), 3),
             cell(m(e).and_then(|m| m.f1), 3),
+            cell(m(e).and_then(|m| m.f1_oracle), 3),
+            cell(m(e).and_then(|m| m.f1_over_oracle), 3),
             cell(m(e).and_then(|m| m.dtau), 3),
         );
     }
@@ -223,6 +226,10 @@ pub fn csv_files(report: &BatchReport) -> anyhow::Result<BTreeMap<&'static str, 
                 "precision",
                 "recall",
                 "f1",
+                "precision_oracle",
+                "recall_oracle",
+                "f1_oracle",
+                "f1_over_oracle",
                 "dtau",
             ],
             es.iter()
@@ -232,6 +239,10 @@ pub fn csv_files(report: &BatchReport) -> anyhow::Result<BTreeMap<&'static str, 
                         csv_num(m(e).and_then(|m| m.precision)),
                         csv_num(m(e).and_then(|m| m.recall)),
                         csv_num(m(e).and_then(|m| m.f1)),
+                        csv_num(m(e).and_then(|m| m.precision_oracle)),
+                        csv_num(m(e).and_then(|m| m.recall_oracle)),
+                        csv_num(m(e).and_then(|m| m.f1_oracle)),
+                        csv_num(m(e).and_then(|m| m.f1_over_oracle)),
                         csv_num(m(e).and_then(|m| m.dtau)),
                     ]);
                     r

@@ -16,8 +16,13 @@
 //! here rather than in the merge stage because this stage already renders
 //! every test view against its reference, and the report reads its output.
 //!
+//! Beside the mesh's scores, the oracle row: the mesh's recorded extraction
+//! rerun on the scene's GT depth maps of the same views, scored the same
+//! way (`urbangs_stages::geometry`).
+//!
 //! Anything that cannot be measured (no LPIPS weights, no GT geometry, no
-//! mesh) is `null` with the reason in `notes`, never a made-up 0.
+//! mesh, no GT depth for the oracle) is `null` with the reason in `notes`,
+//! never a made-up 0.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -25,17 +30,17 @@ use std::process::ExitCode;
 use anyhow::{Context, anyhow, bail};
 use serde::{Deserialize, Serialize};
 use urbangs_artifacts::lpips_weights::{WEIGHTS_ENV, alex_lpips};
-use urbangs_artifacts::mesh::read_mesh;
 use urbangs_artifacts::metrics::{self, Metrics, Seams, ViewMetrics};
 use urbangs_artifacts::model::{load_renderable, model_bytes, read_model};
 use urbangs_artifacts::partition_plan::Plan;
 use urbangs_artifacts::scene::Scene;
 use urbangs_engine::image::side_by_side;
-use urbangs_engine::metrics::geometry::{CropVolume, GeometryEvalOptions, evaluate_mesh};
+use urbangs_engine::metrics::geometry::CropVolume;
 use urbangs_engine::metrics::image::render_and_score;
 use urbangs_engine::metrics::lpips::AlexLpips;
 use urbangs_engine::partition::seams::SeamCheck;
 use urbangs_engine::raster::RenderOptions;
+use urbangs_stages::geometry::{GeometrySettings, score_geometry};
 use urbangs_stages::images::save_png;
 use urbangs_stages::{InputDecl, Stage, StageContext, stage_main};
 
@@ -55,9 +60,12 @@ struct MetricsParams {
     /// Geometry threshold dTau in scene units (default: 1.5 × mean NN spacing of the cropped GT)
     #[arg(long)]
     dtau: Option<f64>,
-    /// Crop box for the geometry scores in the scene (COLMAP) frame: --crop=minx,miny,minz,maxx,maxy,maxz
+    /// Crop box for the geometry scores in the scene (COLMAP) frame: --crop=minx,miny,minz,maxx,maxy,maxz (default: the scene's evaluation crop, if it has one)
     #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
     crop: Option<Vec<f64>>,
+    /// Without --crop, score inside the evaluation crop the scene's GT defines (the synthetic city: the GT's extent)
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    scene_crop: bool,
     /// Refine the mesh's registration to the GT with point-to-point ICP (with scale) before scoring
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     icp: bool,
@@ -80,7 +88,7 @@ struct MetricsStage;
 
 impl Stage for MetricsStage {
     const NAME: &'static str = "metrics";
-    const ABOUT: &'static str = "Score a model on the test views (PSNR, SSIM, LPIPS) and its mesh against the GT points (precision, recall, F1)";
+    const ABOUT: &'static str = "Score a model on the test views (PSNR, SSIM, LPIPS) and its mesh against the GT points (precision, recall, F1, beside the oracle F1 of GT depth)";
     const INPUTS: &'static [InputDecl] = &[
         InputDecl {
             name: "model",
@@ -172,7 +180,14 @@ impl Stage for MetricsStage {
         m.notes.append(&mut notes);
         m.num_gaussians = Some(gaussians.len() as u64);
         m.model_bytes = Some(model_bytes(&model_dir).context("measuring the model")?);
-        geometry(ctx, &scene, crop, p, &mut m)?;
+        let settings = GeometrySettings {
+            dtau: p.dtau,
+            crop,
+            scene_crop: p.scene_crop,
+            icp: p.icp,
+            icp_max_correspondence: p.icp_max_correspondence,
+        };
+        score_geometry(ctx, &scene, &settings, &mut m)?;
         if let Some(s) = seams {
             let s = s.summarise();
             ctx.events.info(s.summary_line(test.len()));
@@ -246,54 +261,6 @@ fn lpips_network(
     let (source, net) = alex_lpips(weights)?;
     ctx.events.info(format!("LPIPS(alex): {source}"));
     Ok(Some(net))
-}
-
-/// Precision / recall / F1 of the mesh against the scene's GT points, or
-/// notes saying why they are absent.
-fn geometry(
-    ctx: &StageContext,
-    scene: &Scene,
-    crop: Option<CropVolume>,
-    p: &MetricsParams,
-    m: &mut Metrics,
-) -> anyhow::Result<()> {
-    let has_gt = scene.info.gt.as_ref().is_some_and(|g| g.points.is_some());
-    if !(has_gt && ctx.has_input("mesh")) {
-        let why = match (has_gt, ctx.has_input("mesh")) {
-            (false, false) => "the scene has no GT points and no mesh was given",
-            (false, true) => "the scene has no GT points",
-            _ => "no mesh was given (wire the mesh stage into the 'mesh' input)",
-        };
-        m.notes.push(format!("precision/recall/f1: absent, {why}"));
-        return Ok(());
-    }
-    let gt = scene
-        .load_gt_points()
-        .context("reading the GT points")?
-        .expect("checked above");
-    let mesh_dir = ctx.input("mesh")?;
-    let mesh = read_mesh(mesh_dir).context("reading the mesh")?;
-    let mut opts = GeometryEvalOptions {
-        dtau: p.dtau,
-        crop,
-        ..Default::default()
-    };
-    if p.icp {
-        opts = opts
-            .with_icp_within(&gt.points, p.icp_max_correspondence)
-            .context("the GT points (for dTau)")?;
-    }
-    ctx.events.info(format!(
-        "geometry: {} mesh vertices / {} triangles against {} GT points ({})",
-        mesh.positions.len(),
-        mesh.triangles.len(),
-        gt.points.len(),
-        gt.source
-    ));
-    let r = evaluate_mesh(&mesh, &gt.points, &opts)
-        .with_context(|| format!("scoring the mesh against {}", gt.path.display()))?;
-    m.set_geometry(&r);
-    Ok(())
 }
 
 fn main() -> ExitCode {

@@ -267,6 +267,7 @@ fn summary_section(h: &mut String, r: &Report) {
     card(h, &num(m.ssim, 3), "SSIM ↑");
     card(h, &num(m.lpips, 3), "LPIPS ↓");
     card(h, &num(m.f1, 3), "mesh F1 ↑");
+    card(h, &num(m.f1_over_oracle, 3), "F1 / oracle F1 ↑");
     card(h, &m.num_gaussians.map_or("—".into(), group), "Gaussians");
     card(h, &m.model_bytes.map_or("—".into(), bytes), "model size");
     h.push_str("</div>\n");
@@ -328,16 +329,27 @@ fn metrics_section(h: &mut String, r: &Report) {
         );
     }
     h.push_str("</table>\n<h3>Geometry and size</h3>\n<table id=\"geometry\"><tr><th></th><th>precision ↑</th>\
-                <th>recall ↑</th><th>F1 ↑</th><th>dTau</th><th>#Gaussians</th><th>model bytes</th></tr>\n");
+                <th>recall ↑</th><th>F1 ↑</th><th>F1 / oracle ↑</th><th>dTau</th><th>#Gaussians</th><th>model bytes</th></tr>\n");
     let _ = writeln!(
         h,
-        "<tr data-view=\"\"><td>model and mesh</td>{}{}{}{}{}{}</tr>\n</table>",
+        "<tr data-view=\"\"><td>model and mesh</td>{}{}{}{}{}{}{}</tr>",
         metric_cell("precision", m.precision, 4),
         metric_cell("recall", m.recall, 4),
         metric_cell("f1", m.f1, 4),
+        metric_cell("f1_over_oracle", m.f1_over_oracle, 4),
         metric_cell("dtau", m.dtau, 4),
         count_cell("num_gaussians", m.num_gaussians),
         count_cell("model_bytes", m.model_bytes),
+    );
+    // The same extraction and scoring on the GT depth of the same views:
+    // what the protocol allows (docs/pipeline.md#metrics).
+    let _ = writeln!(
+        h,
+        "<tr data-view=\"\" id=\"oracle\"><td>oracle (GT depth, same extraction)</td>{}{}{}<td></td>{}<td></td><td></td></tr>\n</table>",
+        metric_cell("precision_oracle", m.precision_oracle, 4),
+        metric_cell("recall_oracle", m.recall_oracle, 4),
+        metric_cell("f1_oracle", m.f1_oracle, 4),
+        metric_cell("dtau", m.dtau, 4),
     );
     if !m.notes.is_empty() {
         h.push_str("<ul class=\"notes\">\n");
