@@ -49,7 +49,9 @@ pub fn score_geometry(
             (false, true) => "the scene has no GT points",
             _ => "no mesh was given (wire the mesh stage into the 'mesh' input)",
         };
-        m.notes.push(format!("precision/recall/f1: absent, {why}"));
+        m.notes.push(format!(
+            "precision/recall/f1 and the oracle row: absent, {why}"
+        ));
         return Ok(());
     }
     let gt = scene
