@@ -16,11 +16,11 @@
 //!   view at its design resolution, so densifying it would only grow the sky
 //!   at the expense of the scene (and size SAGP's cells from the sky
 //!   sphere).
-//! * Prune: opacity below `min_opacity`, and (from the iteration of 3DGS's
-//!   first opacity reset, scaled to the run length) Gaussians larger than
-//!   `max_screen_size` pixels on screen or than `big_world_fraction · extent`
-//!   in the world — except background (sky) Gaussians beyond
-//!   [`DensifyConfig::background`].
+//! * Prune: opacity below `min_opacity`, and (after the first opacity reset,
+//!   or where 3DGS's first reset falls scaled to the run length: see
+//!   [`SizePruneStart`]) Gaussians larger than `max_screen_size` pixels on
+//!   screen or than `big_world_fraction · extent` in the world — except
+//!   background (sky) Gaussians beyond [`DensifyConfig::background`].
 //! * Opacity reset: opacities are clamped to at most 0.01 and their Adam
 //!   moments forgotten.
 //! * Pruning hooks: [`PruneSchedule`] turns fractions of training into
@@ -51,7 +51,7 @@ pub struct DensifyConfig {
     /// Gaussians with a lower opacity are pruned
     #[arg(long, default_value_t = 0.005)]
     pub min_opacity: f32,
-    /// Screen radius in pixels above which a Gaussian is pruned (from the iteration of 3DGS's first opacity reset, scaled)
+    /// Screen radius in pixels above which a Gaussian is pruned (once size pruning has started)
     #[arg(long, default_value_t = 20.0)]
     pub max_screen_size: f32,
     /// World size, as a fraction of the extent, above which a Gaussian is pruned (same condition)
@@ -93,6 +93,28 @@ impl BackgroundSphere {
     }
 }
 
+/// When density control starts pruning Gaussians for their size. 3DGS
+/// starts at its first opacity reset (iteration 3000 of 30k), so the large
+/// initial Gaussians get the chance to shrink first.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SizePruneStart {
+    /// After the first opacity reset of this run. Its interval is floored
+    /// (`opacity_reset_min_interval`), so a run that densifies for less than
+    /// the floor (every refinement of ≤ 2000 iterations at the default
+    /// floor) never prunes for size.
+    #[default]
+    Reset,
+    /// Where 3DGS's first reset falls, scaled to the run length but not
+    /// floored (ours: 300 of 3000 iterations, 150 of 1500).
+    Scaled,
+}
+
+crate::named_enum!(SizePruneStart, "size-pruning start", {
+    Reset => "reset",
+    Scaled => "scaled",
+});
+
 /// When densification happens, in iterations. 3DGS's schedule for 30k
 /// iterations (every 100 from 500 to 15k, opacity reset every 3000) is
 /// scaled to the run length by [`DensifySchedule::scaled`].
@@ -116,21 +138,25 @@ impl DensifySchedule {
     /// must average gradients over several views) and the reset interval
     /// never below `min_reset_interval` (opacities need some hundreds of
     /// iterations to recover from a reset; a short run that cannot afford
-    /// that gets no reset, like OpenSplat at 2000 iterations).
-    ///
-    /// Size pruning starts where 3DGS's first reset falls, scaled but not
-    /// floored: 3DGS waits for it so the large initial Gaussians get a
-    /// chance to shrink, and a run whose floored reset interval outlasts its
-    /// densification window would otherwise never prune a floater for its
-    /// size (a 2000-iteration run, or any refinement of ≤ 2000 iterations).
-    pub fn scaled(total: u64, min_interval: u64, min_reset_interval: u64) -> DensifySchedule {
+    /// that gets no reset, like OpenSplat at 2000 iterations). Size pruning
+    /// starts as `size_prune` says.
+    pub fn scaled(
+        total: u64,
+        min_interval: u64,
+        min_reset_interval: u64,
+        size_prune: SizePruneStart,
+    ) -> DensifySchedule {
         let s = |it: u64| ((it as f64) * total as f64 / REFERENCE_ITERATIONS as f64).round() as u64;
+        let opacity_reset_interval = s(3000).max(min_reset_interval).max(1);
         DensifySchedule {
             from: s(500),
             until: s(15_000),
             interval: s(100).max(min_interval).max(1),
-            opacity_reset_interval: s(3000).max(min_reset_interval).max(1),
-            prune_big_after: s(3000),
+            opacity_reset_interval,
+            prune_big_after: match size_prune {
+                SizePruneStart::Reset => opacity_reset_interval,
+                SizePruneStart::Scaled => s(3000),
+            },
         }
     }
 
@@ -560,7 +586,7 @@ mod tests {
 
     #[test]
     fn schedule_scales_with_the_run_length() {
-        let full = DensifySchedule::scaled(30_000, 1, 1);
+        let full = DensifySchedule::scaled(30_000, 1, 1, SizePruneStart::Reset);
         assert_eq!(
             full,
             DensifySchedule {
@@ -571,7 +597,7 @@ mod tests {
                 prune_big_after: 3000,
             }
         );
-        let short = DensifySchedule::scaled(3000, 20, 300);
+        let short = DensifySchedule::scaled(3000, 20, 300, SizePruneStart::Reset);
         let got = (
             short.from,
             short.until,
@@ -583,15 +609,23 @@ mod tests {
         assert!(short.reset_at(300) && !short.reset_at(1800));
         // With the floors, a 2000-iteration run densifies every 100 and
         // never resets (its reset interval exceeds its densification window).
-        let s2k = DensifySchedule::scaled(2000, 100, 1000);
+        let s2k = DensifySchedule::scaled(2000, 100, 1000, SizePruneStart::Reset);
         assert_eq!((s2k.from, s2k.until, s2k.interval), (33, 1000, 100));
         assert!((0..=2000).all(|it| !s2k.reset_at(it)));
-        // … but still prunes oversized Gaussians at its densification steps
-        // after 200 (3DGS's first reset, scaled).
-        let big: Vec<u64> = (0..=2000)
-            .filter(|&it| s2k.densify_at(it) && s2k.prune_big(it))
-            .collect();
-        assert_eq!(big, (300..1000).step_by(100).collect::<Vec<_>>());
+        let size_pruning = |s: DensifySchedule| -> Vec<u64> {
+            (0..=2000)
+                .filter(|&it| s.densify_at(it) && s.prune_big(it))
+                .collect()
+        };
+        // … so it never prunes for size, unless the start is scaled: then
+        // at its densification steps after 200 (3DGS's 3000, scaled).
+        assert!(size_pruning(s2k).is_empty());
+        let scaled = DensifySchedule::scaled(2000, 100, 1000, SizePruneStart::Scaled);
+        assert_eq!(
+            size_pruning(scaled),
+            (300..1000).step_by(100).collect::<Vec<_>>()
+        );
+        assert_eq!(scaled.opacity_reset_interval, s2k.opacity_reset_interval);
     }
 
     #[test]

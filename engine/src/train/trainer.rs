@@ -32,7 +32,7 @@ use super::host::HostEngine;
 use crate::camera::Camera;
 use crate::densify::{
     BackgroundSphere, DensifyConfig, DensifyReport, DensifySchedule, DensifyStats, PruneSchedule,
-    PruneScorer, Visibility,
+    PruneScorer, SizePruneStart, Visibility,
 };
 use crate::gaussians::Gaussians;
 use crate::image::ImageF32;
@@ -91,6 +91,10 @@ pub struct TrainConfig {
     /// Floor of the scaled opacity-reset interval (3DGS: 3000 at 30k)
     #[arg(long, default_value_t = 1000)]
     pub opacity_reset_min_interval: u64,
+    /// When size pruning starts: reset (after this run's first opacity reset; none in runs densifying for less than its floor) or scaled (3DGS's first reset scaled to the run length, not floored)
+    #[arg(long, value_enum, default_value_t = SizePruneStart::Reset)]
+    #[serde(default)]
+    pub size_prune_from: SizePruneStart,
     /// Opacities are clamped to this at every reset (3DGS: 0.01)
     #[arg(long, default_value_t = 0.01)]
     pub opacity_reset_value: f32,
@@ -125,6 +129,7 @@ impl TrainConfig {
             self.iterations,
             self.densify_min_interval,
             self.opacity_reset_min_interval,
+            self.size_prune_from,
         )
     }
 
