@@ -204,6 +204,20 @@ fn target_tmp() -> PathBuf {
     dir
 }
 
+/// Copies the tree `from` to `to` (created), for tests that change a
+/// fixture: `../shared` is read-only in CI.
+pub fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        let target = to.join(e.file_name());
+        if e.path().is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), target).unwrap();
+        }
+    }
+}
+
 /// Whether a test can use an external tool (`present`). Without it the
 /// test is skipped loudly: this says so on stderr and returns `false` —
 /// unless `URBANGS_REQUIRE_TOOLS=1` (CI), where a missing tool fails the

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use urbangs_tests::{assert_ok, shared_data, stage_bin};
+use urbangs_tests::{assert_ok, copy_dir, shared_data, stage_bin};
 
 /// blake3 of every file under `dir`, by relative path.
 fn snapshot(dir: &Path) -> BTreeMap<PathBuf, String> {
@@ -25,18 +25,6 @@ fn snapshot(dir: &Path) -> BTreeMap<PathBuf, String> {
         }
     }
     out
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap().flatten() {
-        let target = to.join(e.file_name());
-        if e.path().is_dir() {
-            copy_dir(&e.path(), &target);
-        } else {
-            std::fs::copy(e.path(), target).unwrap();
-        }
-    }
 }
 
 /// `urbangs-colmap-import` of `dataset` into `out` at 1/8 resolution.

@@ -10,7 +10,7 @@ use std::path::Path;
 
 use serde_json::Value;
 use urbangs_artifacts::manifest::MANIFEST_FILE;
-use urbangs_tests::{run_stage_ok, tiny_trained_city};
+use urbangs_tests::{copy_dir, run_stage_ok, tiny_trained_city};
 
 fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 temp path")
@@ -45,16 +45,12 @@ fn num(m: &Value, key: &str) -> f64 {
         .unwrap_or_else(|| panic!("'{key}' is not a number: {m}"))
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap().flatten() {
-        let target = to.join(e.file_name());
-        if e.path().is_dir() {
-            copy_dir(&e.path(), &target);
-        } else {
-            std::fs::copy(e.path(), target).unwrap();
-        }
-    }
+/// Imports the synthetic-city folder `dataset` (mill19 layout) to `out`.
+fn import(dataset: &Path, out: &Path) {
+    run_stage_ok(
+        "urbangs-colmap-import",
+        ["--kind", "mill19", "--dataset", s(dataset), "--out", s(out)],
+    );
 }
 
 #[test]
@@ -126,17 +122,7 @@ fn oracle_f1_on_the_tiny_city_and_without_gt_depth() {
     // A hand-edited folder, not the synth stage's artifact any more.
     std::fs::remove_file(dataset.join(MANIFEST_FILE)).unwrap();
     let scene = t("scene");
-    run_stage_ok(
-        "urbangs-colmap-import",
-        [
-            "--kind",
-            "mill19",
-            "--dataset",
-            s(&dataset),
-            "--out",
-            s(&scene),
-        ],
-    );
+    import(&dataset, &scene);
     let n = metrics(&scene, &t("mesh"), &t("m-no-depth"), &[]);
     assert!(n["f1"].is_f64(), "{n}");
     assert!(
@@ -171,17 +157,7 @@ fn oracle_f1_on_the_small_city() {
         "urbangs-synth",
         ["--preset", "small", "--seed", "0", "--out", s(&dataset)],
     );
-    run_stage_ok(
-        "urbangs-colmap-import",
-        [
-            "--kind",
-            "mill19",
-            "--dataset",
-            s(&dataset),
-            "--out",
-            s(&scene_dir),
-        ],
-    );
+    import(&dataset, &scene_dir);
     let scene = Scene::read(&scene_dir).unwrap();
     let train = scene.split_indices(Split::Train);
     let radius = scene.info.bounds.camera_radius;

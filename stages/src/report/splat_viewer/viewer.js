@@ -877,9 +877,9 @@ void main() {
     };
     // Mean time of `frames` draws of the current view, each waited for.
     api.frameTime = (frames = 10) => {
-      const px = new Uint8Array(4), t = performance.now();
-      for (let k = 0; k < frames; k++) { draw(state); gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px); }
-      return { ms: (performance.now() - t) / frames, width: canvas.width, height: canvas.height, gaussians: drawCount };
+      let ms = 0;
+      for (let k = 0; k < frames; k++) ms += timedDraw(state, 1);
+      return { ms: ms / frames, width: canvas.width, height: canvas.height, gaussians: drawCount };
     };
     // Shows `spec` (as capture takes it) on the page's canvas.
     api.setView = (spec) => {
