@@ -18,6 +18,7 @@
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
+use urbangs_engine::metrics::error_map::MissBands;
 use urbangs_engine::metrics::geometry::GeometryReport;
 use urbangs_engine::metrics::image::ViewScores;
 use urbangs_engine::metrics::oracle::f1_over_oracle;
@@ -213,6 +214,10 @@ pub struct Metrics {
     /// model's mesh reaches.
     #[serde(default)]
     pub f1_over_oracle: Option<f64>,
+    /// Shares of the mesh samples by how far they miss the GT (in dTau):
+    /// `within_2 + within_4 + within_10 + beyond_10 = 1 − precision`.
+    #[serde(default)]
+    pub precision_misses: Option<MissBands>,
     pub num_gaussians: Option<u64>,
     pub model_bytes: Option<u64>,
     pub views: Vec<ViewMetrics>,
@@ -260,6 +265,7 @@ impl Metrics {
         self.recall = Some(r.recall);
         self.f1 = Some(r.f1);
         self.dtau = Some(r.dtau);
+        self.precision_misses = Some(r.precision_misses);
         if let Some(s) = &r.icp {
             self.notes.push(format!(
                 "icp: mesh aligned to the GT with scale {:.6}, translation {:?}",
@@ -309,6 +315,10 @@ impl Metrics {
         let json = serde_json::to_string_pretty(self).expect("metrics serialise");
         std::fs::write(dir.join(JSON_FILE), json)?;
         let mut md = markdown_summary(&[(label, self)]);
+        if let Some(b) = &self.precision_misses {
+            md.push('\n');
+            md.push_str(&markdown_misses(b));
+        }
         md.push('\n');
         md.push_str(&markdown_views(self));
         if let Some(seams) = &self.seams {
@@ -353,6 +363,19 @@ pub fn markdown_summary(rows: &[(&str, &Metrics)]) -> String {
         ));
     }
     s
+}
+
+/// How far the mesh samples that miss the GT miss it (shares of all samples).
+pub fn markdown_misses(b: &MissBands) -> String {
+    let pct = |v: f64| format!("{:.1} %", 100.0 * v);
+    format!(
+        "Precision misses, as shares of all mesh samples, by distance to the nearest GT point:\n\n\
+         | 1–2 dTau | 2–4 dTau | 4–10 dTau | ≥ 10 dTau |\n| ---: | ---: | ---: | ---: |\n| {} | {} | {} | {} |\n",
+        pct(b.within_2),
+        pct(b.within_4),
+        pct(b.within_10),
+        pct(b.beyond_10)
+    )
 }
 
 /// Per-view rendering metrics of one run.
@@ -485,6 +508,7 @@ mod tests {
             n_pred: 10,
             n_gt: 10,
             icp: None,
+            precision_misses: Default::default(),
         };
         let mut m = Metrics::default();
         m.set_geometry(&report(0.45));

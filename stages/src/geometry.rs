@@ -12,13 +12,23 @@
 use std::path::Path;
 
 use anyhow::Context;
+use glam::DVec3;
 use urbangs_artifacts::mesh::{read_fusion_record, read_mesh};
 use urbangs_artifacts::metrics::Metrics;
 use urbangs_artifacts::scene::Scene;
-use urbangs_engine::metrics::geometry::{CropVolume, GeometryEvalOptions, evaluate_mesh};
+use urbangs_engine::metrics::error_map::top_down;
+use urbangs_engine::metrics::geometry::{CropVolume, GeometryEvalOptions, evaluate_mesh_clouds};
 use urbangs_engine::metrics::oracle::{Oracle, OracleFusion};
 
 use crate::StageContext;
+use crate::images::save_png;
+
+/// The picture of where the geometry scores are lost, in the metrics
+/// artifact (`urbangs_engine::metrics::error_map::top_down`).
+pub const ERROR_MAP_FILE: &str = "geometry_errors.png";
+
+/// Width in pixels of each of the error map's two panels.
+const ERROR_MAP_WIDTH: usize = 640;
 
 /// The metrics stage's geometry parameters.
 #[derive(Clone, Debug)]
@@ -90,10 +100,22 @@ pub fn score_geometry(
         gt.source
     ));
     let pool = ctx.thread_pool()?;
-    let r = pool
-        .install(|| evaluate_mesh(&mesh, &gt.points, &opts))
+    let (r, clouds) = pool
+        .install(|| evaluate_mesh_clouds(&mesh, &gt.points, &opts))
         .with_context(|| format!("scoring the mesh against {}", gt.path.display()))?;
     m.set_geometry(&r);
+    let b = &r.precision_misses;
+    ctx.events.info(format!(
+        "precision misses by distance to the GT: {:.1} % at 1-2 dTau, {:.1} % at 2-4, {:.1} % at 4-10, {:.1} % beyond 10 (of all mesh samples)",
+        100.0 * b.within_2,
+        100.0 * b.within_4,
+        100.0 * b.within_10,
+        100.0 * b.beyond_10
+    ));
+    let up = DVec3::from_array(scene.info.up);
+    if let Some(img) = top_down(&clouds, up, ERROR_MAP_WIDTH) {
+        save_png(&img, &ctx.out_dir().join(ERROR_MAP_FILE))?;
+    }
     // The oracle is scored with the dTau the mesh was (the same GT, crop and ICP otherwise).
     opts.dtau = Some(r.dtau);
     match pool.install(|| oracle(scene, mesh_dir, &gt.points, &opts))? {

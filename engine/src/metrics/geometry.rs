@@ -21,6 +21,7 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::error_map::{MissBands, ScoredClouds};
 use super::icp::{IcpOptions, Similarity, icp_point_to_point};
 use crate::mesh::TriangleMesh;
 use crate::mesh::sample::sample_surface;
@@ -346,6 +347,9 @@ pub struct GeometryReport {
     pub n_gt: usize,
     /// The alignment ICP applied to the prediction, if it ran.
     pub icp: Option<Similarity>,
+    /// How far the prediction points that miss the GT miss it.
+    #[serde(default)]
+    pub precision_misses: MissBands,
 }
 
 /// The full protocol of the module docs.
@@ -354,6 +358,16 @@ pub fn evaluate_mesh(
     gt: &[Point],
     opts: &GeometryEvalOptions,
 ) -> Result<GeometryReport, GeometryError> {
+    evaluate_mesh_clouds(mesh, gt, opts).map(|(r, _)| r)
+}
+
+/// [`evaluate_mesh`], also returning the clouds it scored (for
+/// [`super::error_map::top_down`]).
+pub fn evaluate_mesh_clouds(
+    mesh: &TriangleMesh,
+    gt: &[Point],
+    opts: &GeometryEvalOptions,
+) -> Result<(GeometryReport, ScoredClouds), GeometryError> {
     if let Some(c) = &opts.crop {
         c.validate()?;
     }
@@ -399,7 +413,7 @@ pub fn evaluate_mesh(
     };
     let d = BidirectionalDistances::compute(&pred, &gt)?;
     let s = d.prf(dtau);
-    Ok(GeometryReport {
+    let report = GeometryReport {
         dtau,
         precision: s.precision,
         recall: s.recall,
@@ -408,7 +422,16 @@ pub fn evaluate_mesh(
         n_pred: pred.len(),
         n_gt: gt.len(),
         icp,
-    })
+        precision_misses: MissBands::of(&d.pred_to_gt, dtau),
+    };
+    let clouds = ScoredClouds {
+        pred,
+        gt,
+        pred_to_gt: d.pred_to_gt,
+        gt_to_pred: d.gt_to_pred,
+        dtau,
+    };
+    Ok((report, clouds))
 }
 
 #[cfg(test)]

@@ -2,8 +2,10 @@
 //! in `crate::loss::ssim` so training and evaluation share one
 //! implementation) and geometry (precision / recall / F1 of a mesh against a
 //! ground-truth point cloud, with optional ICP refinement, and the oracle
-//! row: the same extraction and scoring on exact depth).
+//! row: the same extraction and scoring on exact depth), and where the
+//! geometry scores are lost (`error_map`).
 
+pub mod error_map;
 pub mod geometry;
 pub mod icp;
 pub mod image;

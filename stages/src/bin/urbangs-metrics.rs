@@ -8,6 +8,8 @@
 //! OUT/metrics.json          means, per-view values, geometry, efficiency, notes
 //! OUT/metrics.md            the same as markdown tables
 //! OUT/renders/<stem>.png    render | ground truth, side by side
+//! OUT/geometry_errors.png   from above: mesh samples missing the GT (red),
+//!                           GT points the mesh misses (blue)
 //! ```
 //!
 //! With a partition plan wired into `plan`, the same renders also give the

@@ -32,6 +32,7 @@ use super::html::{
 };
 use super::plot::{Series, line_plot};
 use crate::StageContext;
+use crate::geometry::ERROR_MAP_FILE;
 use crate::images::{save_png, select_views};
 use crate::view::{self, ViewerOptions};
 
@@ -115,7 +116,7 @@ pub fn gather(ctx: &mut StageContext, p: &ReportParams) -> anyhow::Result<Report
     curves(ctx, &mut r)?;
     sagp_section(ctx, &out, &mut r)?;
     partition_section(ctx, &out, &mut r)?;
-    mesh_section(ctx, p, scene.as_ref(), &out, &mut r)?;
+    mesh_section(ctx, p, scene.as_ref(), &metrics_dir, &out, &mut r)?;
     if let Some(d) = opt_input(ctx, "sfm") {
         r.sfm = Some(SfmSummary::read(&d)?);
     }
@@ -557,6 +558,7 @@ fn mesh_section(
     ctx: &StageContext,
     p: &ReportParams,
     scene: Option<&Scene>,
+    metrics_dir: &Path,
     out: &Path,
     r: &mut Report,
 ) -> anyhow::Result<()> {
@@ -602,6 +604,17 @@ fn mesh_section(
         previews.push(Picture {
             path: format!("{}/mesh/from_view.png", ASSETS_DIR),
             caption: format!("from test view {}", view.name),
+        });
+    }
+    // Where the geometry scores are lost, if the metrics scored the mesh.
+    let errors = metrics_dir.join(ERROR_MAP_FILE);
+    if errors.is_file() {
+        previews.push(Picture {
+            path: add_asset(out, &errors, &format!("mesh/{ERROR_MAP_FILE}"))?,
+            caption: "from above, left: mesh samples, red where farther than dTau from the GT \
+                      (precision misses); right: GT points, blue where farther than dTau from the \
+                      mesh (recall misses); the colour is the share of a cell's points that miss"
+                .into(),
         });
     }
     for name in [
