@@ -9,7 +9,10 @@
 # Each switch is applied to coarse training AND block refinement (both are
 # `urbangs-train`). The train params are `w_dnormal` (λ2, L_dn),
 # `w_inv_depth` (λ3, the confidence-weighted inverse-depth loss = "depth
-# consistency") and `confidence` (w_d on/off; off means w_d = 1). The
+# consistency") and `confidence` (w_d on/off; off, the default, means
+# w_d = 1, so `full` is the paper's "w/o confidence" row and
+# `with-confidence` its Full);
+# `rgb-only` also drops the normal-prior term `w_normal` (λ1). The
 # dataset, import and priors are shared by every entry through the cache;
 # each entry trains its own coarse model.
 #
@@ -29,8 +32,11 @@ entries:
   - name: no-depth-consistency
     note: "row 'w/o Depth Consistency' (inverse-depth loss off)"
     set: {coarse.w_inv_depth: 0, refine.w_inv_depth: 0}
-  - name: no-confidence
-    note: "row 'w/o Geometry-Aware Confidence' (w_d = 1)"
-    set: {coarse.confidence: false, refine.confidence: false}
+  - name: with-confidence
+    note: "the paper's Full: w_d on (our default is w_d = 1, which is the paper's row 'w/o Geometry-Aware Confidence')"
+    set: {coarse.confidence: true, refine.confidence: true}
+  - name: rgb-only
+    note: "no geometry regulariser (lambda1 = lambda2 = lambda3 = 0); the scale loss L_s stays, it flattens the Gaussians"
+    set: {coarse.w_normal: 0, coarse.w_dnormal: 0, coarse.w_inv_depth: 0, refine.w_normal: 0, refine.w_dnormal: 0, refine.w_inv_depth: 0}
   - name: full
     note: "row 'Full'"

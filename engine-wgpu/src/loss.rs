@@ -163,6 +163,8 @@ pub struct LossSetup {
     pub has_mask: bool,
     pub has_normal_prior: bool,
     pub has_inv_prior: bool,
+    /// Factor on `L_id` and its gradient (`InvDepthUnits::scale` of the view).
+    pub inv_depth_scale: f32,
 }
 
 impl LossSetup {
@@ -187,6 +189,9 @@ impl LossSetup {
             has_mask: view.mask.is_some(),
             has_normal_prior: view.prior_normal.is_some(),
             has_inv_prior: view.prior_inv_depth.is_some(),
+            inv_depth_scale: view.prior_inv_depth.as_ref().map_or(1.0, |d| {
+                cfg.inv_depth_units.scale(&d.data, view.mask.as_deref())
+            }),
         };
         setup.region()?;
         Ok(setup)
@@ -249,12 +254,17 @@ impl LossSetup {
             region: [x0 as u32, x1 as u32, y0 as u32, y1 as u32],
             intr: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
             weights: [c.lambda_dssim, c.normal, c.dnormal, c.inv_depth],
-            conf: [c.confidence.gamma, c.confidence.tau, c.min_alpha, 0.0],
+            conf: [
+                c.confidence.gamma,
+                c.confidence.tau,
+                c.min_alpha,
+                self.inv_depth_scale,
+            ],
             // As loss::l1 and loss::ssim compute them.
             norm: [
                 1.0 / (3 * n) as f32,
                 (1.0 / self.region_values() as f64) as f32,
-                0.0,
+                c.confidence.min_slope,
                 0.0,
             ],
             taps,
@@ -307,7 +317,7 @@ impl LossSetup {
             t.total += c.dnormal as f64 * t.dnormal;
         }
         if a.inv_depth {
-            t.inv_depth = mean(sums[7], sums[8]);
+            t.inv_depth = self.inv_depth_scale as f64 * mean(sums[7], sums[8]);
             t.total += c.inv_depth as f64 * t.inv_depth;
         }
         if let Some(f) = flatten {

@@ -16,7 +16,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use urbangs_engine::camera::Intrinsics;
 use urbangs_engine::image::ImageF32;
-use urbangs_engine::loss::inverse_depth::Confidence;
+use urbangs_engine::loss::inverse_depth::{Confidence, InvDepthUnits};
 use urbangs_engine::loss::objective::{self, LossConfig, LossInputs, LossOutput, Priors};
 use urbangs_engine::loss::ssim::SsimConvention;
 use urbangs_wgpu::test_device;
@@ -196,9 +196,27 @@ fn device_objective_matches_the_cpu_objective() {
         lambda_dssim: 0.0,
         ..LossConfig::default()
     };
+    let conf = LossConfig {
+        confidence: Confidence {
+            enabled: true,
+            ..Confidence::default()
+        },
+        ..LossConfig::default()
+    };
+    // L_id as the paper prints it: reciprocal scene units, its w_d rule.
+    let paper_id = LossConfig {
+        inv_depth_units: InvDepthUnits::Absolute,
+        confidence: Confidence {
+            enabled: true,
+            min_slope: 0.0,
+            ..Confidence::default()
+        },
+        ..LossConfig::default()
+    };
     for (name, cfg, priors, mask, geometry) in [
+        ("priors, mask, confidence", conf, true, true, true),
         (
-            "priors, mask, confidence",
+            "priors, mask (defaults)",
             LossConfig::default(),
             true,
             true,
@@ -212,6 +230,7 @@ fn device_objective_matches_the_cpu_objective() {
             true,
         ),
         ("no confidence, valid SSIM", no_conf, true, true, true),
+        ("the paper's L_id", paper_id, true, true, true),
         ("geometry off", LossConfig::default(), true, true, false),
         ("L1 only", rgb_only, false, false, false),
     ] {

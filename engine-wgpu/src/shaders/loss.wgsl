@@ -21,8 +21,8 @@ struct LossParams {
     region: vec4<u32>,     // SSIM map region x0, x1, y0, y1 (half open)
     intr: vec4<f32>,       // fx, fy, cx, cy
     weights: vec4<f32>,    // λ (D-SSIM), λ1 (L_n), λ2 (L_dn), λ3 (L_id)
-    conf: vec4<f32>,       // γ_d, τ, min_alpha, 0
-    norm: vec4<f32>,       // 1/(3·pixels) for L1, 1/(3·region pixels) for SSIM
+    conf: vec4<f32>,       // γ_d, τ, min_alpha, L_id scale (InvDepthUnits)
+    norm: vec4<f32>,       // 1/(3·pixels) for L1, 1/(3·region pixels) for SSIM, w_d's min slope, 0
     taps: array<vec4<f32>, 3>,
 }
 
@@ -407,7 +407,11 @@ fn cos_phi(x: u32, y: u32) -> f32 {
     if !(id_used(l) && id_used(r) && id_used(u) && id_used(d)) { return 1.0; }
     let gh = vec2<f32>(depth_at(r) - depth_at(l), depth_at(d) - depth_at(u));
     let ge = vec2<f32>(1.0 / prior_inv(r) - 1.0 / prior_inv(l), 1.0 / prior_inv(d) - 1.0 / prior_inv(u));
-    let norms = sqrt(gh.x * gh.x + gh.y * gh.y) * sqrt(ge.x * ge.x + ge.y * ge.y);
+    let nh = sqrt(gh.x * gh.x + gh.y * gh.y);
+    let ne = sqrt(ge.x * ge.x + ge.y * ge.y);
+    let floor = 2.0 * lp.norm.z;
+    if !(nh > floor * depth_at(p) && ne > floor / prior_inv(p)) { return 1.0; }
+    let norms = nh * ne;
     if !(finite(norms) && norms > 0.0) { return 1.0; }
     return clamp((gh.x * ge.x + gh.y * ge.y) / norms, -1.0, 1.0);
 }
@@ -444,7 +448,7 @@ fn geo_grad(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
 
     let id_count = counts[8];
     if has(INV_DEPTH_ON) && id_used(p) {
-        let inv_count = 1.0 / id_count;
+        let inv_count = lp.conf.w / id_count;
         let inv = 1.0 / depth_at(p);
         let diff = inv - prior_inv(p);
         let l = abs(diff);

@@ -19,7 +19,7 @@
 
 use super::dnormal::dnormal_loss;
 use super::flatten::flatten_loss;
-use super::inverse_depth::{Confidence, inverse_depth_loss, prior_is_valid};
+use super::inverse_depth::{Confidence, InvDepthUnits, inverse_depth_loss, prior_is_valid};
 use super::l1::l1_with_grad;
 use super::normal::normal_prior_loss;
 use super::ssim::{SsimConvention, SsimError, ssim_with_grad};
@@ -46,6 +46,10 @@ pub struct LossConfig {
     #[arg(long = "w-inv-depth", id = "w_inv_depth", default_value_t = 0.5)]
     #[serde(rename = "w_inv_depth")]
     pub inv_depth: f32,
+    /// Units of L_id: relative (divided by the view's median prior inverse depth, scale-free; ours) or absolute (reciprocal scene units, the paper's equation)
+    #[arg(long, value_enum, default_value_t = InvDepthUnits::Relative)]
+    #[serde(default)]
+    pub inv_depth_units: InvDepthUnits,
     /// λs: flattening loss L_s (0 disables)
     #[arg(long = "w-flatten", id = "w_flatten", default_value_t = 1.0)]
     #[serde(rename = "w_flatten")]
@@ -362,9 +366,9 @@ pub fn evaluate(cfg: &LossConfig, inp: &LossInputs) -> Result<LossOutput, LossEr
                 &inp.depth.data,
                 &prior.data,
                 &supervise,
-                w,
-                h,
+                (w, h),
                 &cfg.confidence,
+                cfg.inv_depth_units.scale(&prior.data, inp.mask),
             );
             terms.inv_depth = out.loss.value;
             terms.total += cfg.inv_depth as f64 * out.loss.value;
@@ -555,6 +559,20 @@ mod tests {
         let with = evaluate(&cfg, &inputs(&f, true, None)).unwrap();
         assert_eq!(
             with.active.describe(),
+            "rgb + L_n + L_dn(prior) + L_id + L_s"
+        );
+        let paper = LossConfig {
+            confidence: Confidence {
+                enabled: true,
+                ..Confidence::default()
+            },
+            ..cfg
+        };
+        assert_eq!(
+            evaluate(&paper, &inputs(&f, true, None))
+                .unwrap()
+                .active
+                .describe(),
             "rgb + L_n + L_dn(prior) + w_d*L_id + L_s"
         );
         let without = evaluate(&cfg, &inputs(&f, false, None)).unwrap();
