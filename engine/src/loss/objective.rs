@@ -1,6 +1,7 @@
 //! The total training objective (paper eq. 12 plus the flattening term):
 //! `L = (1−λ)·L1 + λ·(1−SSIM) + λ1·L_n + λ2·L_dn + λ3·(w_d·L_id) + λs·L_s`,
-//! with the gradients the rasteriser's backward pass consumes.
+//! with the gradients the rasteriser's backward pass consumes (`w_d = 1` and
+//! `L_id` relative by default: `super::inverse_depth`).
 //!
 //! Which terms run is decided here, in one place, so a log line can say
 //! exactly what was optimised ([`ActiveTerms`]):
