@@ -14,7 +14,7 @@
 use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
-use super::geometry::Point;
+use super::geometry::{BidirectionalDistances, Point};
 use crate::image::ImageF32;
 
 /// Shares of all prediction points by their distance `d` to the nearest
@@ -62,10 +62,7 @@ impl MissBands {
 pub struct ScoredClouds {
     pub pred: Vec<Point>,
     pub gt: Vec<Point>,
-    /// Per prediction point, distance to the nearest GT point.
-    pub pred_to_gt: Vec<f64>,
-    /// Per GT point, distance to the nearest prediction point.
-    pub gt_to_pred: Vec<f64>,
+    pub distances: BidirectionalDistances,
     pub dtau: f64,
 }
 
@@ -137,8 +134,18 @@ pub fn top_down(clouds: &ScoredClouds, up: DVec3, width: usize) -> Option<ImageF
             }
         }
     };
-    panel(&clouds.pred, &clouds.pred_to_gt, [0.85, 0.1, 0.1], 0);
-    panel(&clouds.gt, &clouds.gt_to_pred, [0.1, 0.25, 0.9], pw + gap);
+    panel(
+        &clouds.pred,
+        &clouds.distances.pred_to_gt,
+        [0.85, 0.1, 0.1],
+        0,
+    );
+    panel(
+        &clouds.gt,
+        &clouds.distances.gt_to_pred,
+        [0.1, 0.25, 0.9],
+        pw + gap,
+    );
     Some(img)
 }
 
@@ -183,8 +190,10 @@ mod tests {
         let clouds = ScoredClouds {
             pred,
             gt,
-            pred_to_gt,
-            gt_to_pred,
+            distances: BidirectionalDistances {
+                pred_to_gt,
+                gt_to_pred,
+            },
             dtau: 0.5,
         };
         let img = top_down(&clouds, DVec3::Z, 10).expect("non-empty");

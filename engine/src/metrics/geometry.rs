@@ -427,8 +427,7 @@ pub fn evaluate_mesh_clouds(
     let clouds = ScoredClouds {
         pred,
         gt,
-        pred_to_gt: d.pred_to_gt,
-        gt_to_pred: d.gt_to_pred,
+        distances: d,
         dtau,
     };
     Ok((report, clouds))
