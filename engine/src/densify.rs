@@ -16,6 +16,10 @@
 //!   view at its design resolution, so densifying it would only grow the sky
 //!   at the expense of the scene (and size SAGP's cells from the sky
 //!   sphere).
+//! * Budget (optional, ours): with `densify_budget` set, each step grows
+//!   the model by an even share of the room left below the budget
+//!   ([`budget_cap`]), taking the largest gradients whether or not they
+//!   reach the threshold ([`DensifyConfig::for_step`]).
 //! * Prune: opacity below `min_opacity`, and (after the first opacity reset,
 //!   or where 3DGS's first reset falls scaled to the run length: see
 //!   [`SizePruneStart`]) Gaussians larger than `max_screen_size` pixels on
@@ -63,6 +67,12 @@ pub struct DensifyConfig {
     /// Hard cap on the number of Gaussians (memory budget)
     #[arg(long, default_value_t = 5_000_000)]
     pub max_gaussians: usize,
+    /// Number of Gaussians densification grows the model to, in even
+    /// shares over its steps, largest gradients first whatever the
+    /// threshold (0 = no target: the threshold decides)
+    #[arg(long = "densify-budget", id = "densify_budget", default_value_t = 0)]
+    #[serde(rename = "densify_budget", default)]
+    pub budget: usize,
     /// Gaussians beyond this sphere are background (the sky): they are never
     /// pruned for their size (they are huge in world units by design) and
     /// never cloned or split. Set from the scene at run time, so not a
@@ -75,6 +85,29 @@ pub struct DensifyConfig {
 impl Default for DensifyConfig {
     fn default() -> DensifyConfig {
         crate::config::defaults()
+    }
+}
+
+impl DensifyConfig {
+    /// The configuration of one densification step of a model of `n`
+    /// Gaussians with `steps_left` steps to go (this one included). With a
+    /// budget the step grows the model to [`budget_cap`] (never past
+    /// `max_gaussians`): every Gaussian with a gradient is a candidate,
+    /// largest first, so growth follows the budget even after the
+    /// gradients have fallen below the threshold — 3DGS's growth is front-
+    /// loaded, and with the threshold kept an even share of the room is
+    /// not reached by the later steps. Without a budget, `self`.
+    pub fn for_step(&self, n: usize, steps_left: u64) -> DensifyConfig {
+        if self.budget == 0 {
+            return *self;
+        }
+        DensifyConfig {
+            max_gaussians: self
+                .max_gaussians
+                .min(budget_cap(self.budget, n, steps_left)),
+            grad_threshold: f32::MIN_POSITIVE,
+            ..*self
+        }
     }
 }
 
@@ -179,6 +212,30 @@ impl DensifySchedule {
     pub fn prune_big(&self, it: u64) -> bool {
         it > self.prune_big_after
     }
+
+    /// Densification steps at iteration `it` or later.
+    pub fn steps_from(&self, it: u64) -> u64 {
+        let interval = self.interval.max(1);
+        let first = it.max(self.from + 1);
+        let Some(last) = self.until.checked_sub(1).filter(|&l| l >= first) else {
+            return 0;
+        };
+        last / interval - (first - 1) / interval
+    }
+}
+
+/// The model size a densification step may reach when densification aims
+/// at `budget` Gaussians and `steps_left` steps (this one included) remain:
+/// the room left is shared evenly among them, so the model reaches the
+/// budget at the last step when there are candidates enough, and room that
+/// pruning frees is spent by the later steps. A model at or above the
+/// budget does not grow. Ours: Taming 3DGS and 3DGS-MCMC also grow to a
+/// budget, with their own schedules and candidate scores; this one keeps
+/// 3DGS's gradient threshold and ranks candidates as the hard cap does.
+pub fn budget_cap(budget: usize, n: usize, steps_left: u64) -> usize {
+    let room = budget.saturating_sub(n);
+    let steps = usize::try_from(steps_left.max(1)).unwrap_or(usize::MAX);
+    n + room.div_ceil(steps)
 }
 
 /// Per-Gaussian statistics accumulated between densification steps.
@@ -626,6 +683,55 @@ mod tests {
             (300..1000).step_by(100).collect::<Vec<_>>()
         );
         assert_eq!(scaled.opacity_reset_interval, s2k.opacity_reset_interval);
+    }
+
+    #[test]
+    fn steps_from_counts_the_densification_steps_left() {
+        let s2k = DensifySchedule::scaled(2000, 100, 1000, SizePruneStart::Reset);
+        let steps: Vec<u64> = (0..=2000).filter(|&it| s2k.densify_at(it)).collect();
+        for it in 0..=2000 {
+            let want = steps.iter().filter(|&&s| s >= it).count() as u64;
+            assert_eq!(s2k.steps_from(it), want, "iteration {it}");
+        }
+        assert_eq!(s2k.steps_from(100), 9);
+        let none = DensifySchedule { until: 0, ..s2k };
+        assert_eq!(none.steps_from(0), 0);
+    }
+
+    #[test]
+    fn the_budget_is_shared_evenly_among_the_steps_left() {
+        // 9 steps to grow 1000 Gaussians by 9000: 1000 per step.
+        assert_eq!(budget_cap(10_000, 1000, 9), 2000);
+        // The last step may take all the room; a remainder rounds up.
+        assert_eq!(budget_cap(10_000, 9000, 1), 10_000);
+        assert_eq!(budget_cap(10, 3, 2), 7);
+        // At or above the budget the model does not grow; no steps left
+        // counts as one.
+        assert_eq!(budget_cap(10_000, 12_000, 3), 12_000);
+        assert_eq!(budget_cap(10_000, 9000, 0), 10_000);
+        // Steps that grow by their cap reach the budget exactly.
+        let s = DensifySchedule::scaled(2000, 100, 1000, SizePruneStart::Reset);
+        let mut n = 11_384;
+        for it in (0..=2000).filter(|&it| s.densify_at(it)) {
+            n = budget_cap(45_000, n, s.steps_from(it));
+        }
+        assert_eq!(n, 45_000);
+        // The step's configuration: unchanged without a budget; with one,
+        // the share as the cap and every gradient a candidate.
+        let free = DensifyConfig::default();
+        assert_eq!(free.for_step(1000, 9), free);
+        let budgeted = DensifyConfig {
+            budget: 10_000,
+            ..free
+        };
+        let step = budgeted.for_step(1000, 9);
+        assert_eq!(step.max_gaussians, 2000);
+        assert!(step.grad_threshold > 0.0 && step.grad_threshold < 1e-30);
+        let tight = DensifyConfig {
+            max_gaussians: 1500,
+            ..budgeted
+        };
+        assert_eq!(tight.for_step(1000, 9).max_gaussians, 1500);
     }
 
     #[test]

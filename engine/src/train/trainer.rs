@@ -328,8 +328,11 @@ impl Trainer {
         // Density control.
         let mut densified = None;
         if densify_now {
+            let densify = cfg
+                .densify
+                .for_step(self.engine.len(), schedule.steps_from(it));
             densified = Some(self.engine.densify_and_prune(
-                &cfg.densify,
+                &densify,
                 self.extent as f32,
                 schedule.prune_big(it),
                 &mut self.rng,
@@ -768,6 +771,39 @@ mod tests {
             t.transfer_bytes_per_step(),
             None,
             "the CPU engine has no device"
+        );
+    }
+
+    #[test]
+    fn a_densification_budget_bounds_the_model_and_is_reached() {
+        let (views, start) = scene();
+        let mut cfg = config(120);
+        cfg.prune.fractions.clear();
+        let counts = |cfg: &TrainConfig| {
+            let mut t = Trainer::new(cfg.clone(), start.clone(), None, 4.0);
+            let mut pruner = OpacityPruner { ratio: 0.0 };
+            let mut counts = Vec::new();
+            while !t.done() {
+                let r = t.step(&views, &mut pruner).unwrap();
+                if r.densified.is_some() {
+                    counts.push(r.gaussians);
+                }
+            }
+            counts
+        };
+        let free = counts(&cfg);
+        let grown = *free.iter().max().unwrap();
+        cfg.densify.budget = (start.len() + grown) / 2;
+        let budgeted = counts(&cfg);
+        eprintln!("free {free:?}, budget {}: {budgeted:?}", cfg.densify.budget);
+        assert!(budgeted.iter().all(|&n| n <= cfg.densify.budget));
+        // Even shares: the first step may not take the whole room.
+        assert!(budgeted[0] < cfg.densify.budget);
+        let last = *budgeted.last().unwrap();
+        assert!(
+            last * 10 >= cfg.densify.budget * 9,
+            "ends at {last} of a {} budget",
+            cfg.densify.budget
         );
     }
 
