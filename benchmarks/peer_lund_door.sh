@@ -15,7 +15,8 @@
 # PSNR per run and the ratios the CPU-engine issue asks for.
 #
 #   benchmarks/peer_lund_door.sh PEER        # PEER: the peer's opensplat-cpu wrapper
-#   (env ITERS=2000, SPEED_ITERS=300, BUDGETS="45000 25000", SHORT="1000",
+#   (env PARTS="speed full" (either or both), ITERS=2000, SPEED_ITERS=300,
+#    BUDGETS="45000 25000", SHORT="1000",
 #    BIN=target/release, WORK=target/peer-bench: each invocation writes its
 #    logs, models and workspaces under WORK/run-<time>-<pid>/)
 set -euo pipefail
@@ -26,6 +27,7 @@ iters=${ITERS:-2000}
 speed_iters=${SPEED_ITERS:-300}
 budgets=${BUDGETS-45000 25000}
 short=${SHORT-1000}
+parts=${PARTS:-speed full}
 bin=${BIN:-target/release}
 work=${WORK:-target/peer-bench}
 data=../shared/data/lund_door
@@ -104,22 +106,26 @@ print("\t".join([f"UrbanGS-rs {name}", str(stats["iterations"]), f"{stats['final
 PY
 }
 
-ours_run "fixed-count" "$speed_iters" --set coarse.densify=false
-peer_run "fixed-count" "$speed_iters" --warmup-length 1000000000
-ours_run "default" "$iters"
-peer_run "default" "$iters"
-for b in $budgets; do
-  ours_run "budget-$b" "$iters" --set coarse.densify_budget="$b"
-done
-for n in $short; do
-  for b in "" $budgets; do
-    if [ -z "$b" ]; then
-      ours_run "$n-it" "$n"
-    else
-      ours_run "$n-it-budget-$b" "$n" --set coarse.densify_budget="$b"
-    fi
+if [[ " $parts " == *" speed "* ]]; then
+  ours_run "fixed-count" "$speed_iters" --set coarse.densify=false
+  peer_run "fixed-count" "$speed_iters" --warmup-length 1000000000
+fi
+if [[ " $parts " == *" full "* ]]; then
+  ours_run "default" "$iters"
+  peer_run "default" "$iters"
+  for b in $budgets; do
+    ours_run "budget-$b" "$iters" --set coarse.densify_budget="$b"
   done
-done
+  for n in $short; do
+    for b in "" $budgets; do
+      if [ -z "$b" ]; then
+        ours_run "$n-it" "$n"
+      else
+        ours_run "$n-it-budget-$b" "$n" --set coarse.densify_budget="$b"
+      fi
+    done
+  done
+fi
 
 python3 - "$rows" "$iters" >benchmarks/results/peer_lund_door.md <<'PY'
 import sys
