@@ -230,8 +230,8 @@ impl DensifySchedule {
 /// budget at the last step when there are candidates enough, and room that
 /// pruning frees is spent by the later steps. A model at or above the
 /// budget does not grow. Ours: Taming 3DGS and 3DGS-MCMC also grow to a
-/// budget, with their own schedules and candidate scores; this one keeps
-/// 3DGS's gradient threshold and ranks candidates as the hard cap does.
+/// budget, with their own schedules and candidate scores; this one ranks
+/// candidates by 3DGS's mean gradient, as the hard cap does.
 pub fn budget_cap(budget: usize, n: usize, steps_left: u64) -> usize {
     let room = budget.saturating_sub(n);
     let steps = usize::try_from(steps_left.max(1)).unwrap_or(usize::MAX);
