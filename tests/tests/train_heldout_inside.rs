@@ -21,7 +21,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use urbangs_engine::camera::{Camera, Intrinsics};
 use urbangs_engine::densify::OpacityPruner;
-use urbangs_engine::gaussians::{Gaussians, logit, sh_coeffs};
+use urbangs_engine::gaussians::{Gaussians, SH_C0, logit, sh_coeffs};
 use urbangs_engine::mesh::preview::look_at;
 use urbangs_engine::raster::{CpuRasterizer, Rasterizer, RenderOptions};
 use urbangs_engine::train::eval::mean_psnr_ssim;
@@ -42,8 +42,6 @@ const HELD_OUT_RADIUS: f64 = 2.3;
 /// A rendered depth this far in front of the surface is a floater (8 % of
 /// the held-out camera's distance to the box).
 const FLOATER_MARGIN: f32 = 0.15;
-/// The zeroth SH band's constant (colour = 0.5 + C0 · DC).
-const SH_C0: f32 = 0.282_094_8;
 
 /// Smooth colours, so that resolution is not what is tested.
 fn colour(p: DVec3) -> [f32; 3] {
